@@ -1,0 +1,1 @@
+"""Parse -> compile -> run -> report: the emulator's stages, one module each."""

@@ -1,0 +1,205 @@
+"""Safe arithmetic expressions for pot settings, parameters and machine settings.
+
+A patch is data: an expression may use numbers, parameter names, + - * / **,
+parentheses, comparisons (true = 1.0, false = 0.0), ``a if cond else b`` and the
+functions in FUNCTIONS. Nothing else is accepted (no attributes, no subscripts,
+no other calls), so evaluating a patch can never run code.
+"""
+from __future__ import annotations
+
+import ast
+import math
+from dataclasses import dataclass, field
+
+MAX_EXPR_CHARS = 500  # longer than any real pot grouping; bounds parse cost on junk
+
+
+def _sgn(x: float) -> float:
+    return float((x > 0) - (x < 0))
+
+
+FUNCTIONS = {
+    "abs": abs, "sqrt": math.sqrt, "sin": math.sin, "cos": math.cos, "tan": math.tan,
+    "exp": math.exp, "log": math.log, "log10": math.log10, "radians": math.radians,
+    "degrees": math.degrees, "min": min, "max": max, "sgn": _sgn,
+}
+CONSTANTS = {"pi": math.pi}
+
+_BINOPS = {ast.Add: lambda a, b: a + b, ast.Sub: lambda a, b: a - b,
+           ast.Mult: lambda a, b: a * b, ast.Div: lambda a, b: a / b,
+           ast.Pow: lambda a, b: a ** b}
+_CMPOPS = {ast.Lt: lambda a, b: a < b, ast.LtE: lambda a, b: a <= b,
+           ast.Gt: lambda a, b: a > b, ast.GtE: lambda a, b: a >= b,
+           ast.Eq: lambda a, b: a == b, ast.NotEq: lambda a, b: a != b}
+
+
+class ExprError(ValueError):
+    """A bad expression; ``col`` is the 0-based offset inside the expression text."""
+
+    def __init__(self, message: str, col: int = 0):
+        super().__init__(message)
+        self.col = col
+
+
+@dataclass(frozen=True)
+class Expr:
+    """A checked expression: its text, the names it reads, and its syntax tree."""
+
+    text: str
+    names: frozenset = field(default_factory=frozenset)
+    tree: object = None
+
+    def evaluate(self, values: dict) -> float:
+        try:
+            v = _eval(self.tree, values)
+        except ExprError:
+            raise
+        except ZeroDivisionError:
+            raise ExprError(f"division by zero in '{self.text}'") from None
+        except (OverflowError, ValueError) as exc:
+            raise ExprError(f"'{self.text}' cannot be evaluated: {exc}") from None
+        v = float(v)
+        if not math.isfinite(v):
+            raise ExprError(f"'{self.text}' is not a finite number")
+        return v
+
+    @property
+    def is_constant(self) -> bool:
+        return not self.names
+
+
+def parse_expr(text: str) -> Expr:
+    """Check ``text`` and return an Expr; raise ExprError naming the column."""
+    src = text.strip()
+    lead = len(text) - len(text.lstrip())
+    if not src:
+        raise ExprError("expected an expression, found nothing", lead)
+    if len(src) > MAX_EXPR_CHARS:
+        raise ExprError(f"expression longer than {MAX_EXPR_CHARS} characters", lead)
+    try:
+        tree = ast.parse(src, mode="eval").body
+    except SyntaxError as exc:
+        col = (exc.offset or 1) - 1
+        raise ExprError(f"expected an arithmetic expression, could not read '{src}'",
+                        lead + max(col, 0)) from None
+    except (ValueError, RecursionError, MemoryError):
+        raise ExprError(f"expected an arithmetic expression, could not read '{src}'", lead) from None
+    names: set = set()
+    _check(tree, names, lead)
+    return Expr(src, frozenset(names), tree)
+
+
+def _check(node, names: set, lead: int) -> None:
+    col = lead + getattr(node, "col_offset", 0)
+    if isinstance(node, ast.Constant):
+        if isinstance(node.value, bool) or not isinstance(node.value, (int, float)):
+            raise ExprError(f"expected a number, found {node.value!r}", col)
+        return
+    if isinstance(node, ast.Name):
+        if node.id not in CONSTANTS:
+            names.add(node.id)
+        return
+    if isinstance(node, ast.BinOp) and type(node.op) in _BINOPS:
+        _check(node.left, names, lead)
+        _check(node.right, names, lead)
+        return
+    if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.UAdd, ast.USub)):
+        _check(node.operand, names, lead)
+        return
+    if isinstance(node, ast.Compare) and all(type(o) in _CMPOPS for o in node.ops):
+        _check(node.left, names, lead)
+        for c in node.comparators:
+            _check(c, names, lead)
+        return
+    if isinstance(node, ast.IfExp):
+        for part in (node.test, node.body, node.orelse):
+            _check(part, names, lead)
+        return
+    if isinstance(node, ast.Call):
+        if not isinstance(node.func, ast.Name) or node.func.id not in FUNCTIONS:
+            fname = node.func.id if isinstance(node.func, ast.Name) else "this"
+            raise ExprError(f"unknown function '{fname}' (expected one of "
+                            f"{', '.join(sorted(FUNCTIONS))})", col)
+        if node.keywords or not node.args:
+            raise ExprError(f"'{node.func.id}' takes plain arguments", col)
+        for a in node.args:
+            _check(a, names, lead)
+        return
+    raise ExprError("only numbers, parameter names, + - * / **, comparisons, "
+                    "'a if c else b' and simple functions are allowed here", col)
+
+
+def _eval(node, values: dict):
+    if isinstance(node, ast.Constant):
+        return float(node.value)
+    if isinstance(node, ast.Name):
+        if node.id in CONSTANTS:
+            return CONSTANTS[node.id]
+        try:
+            return values[node.id]
+        except KeyError:
+            raise ExprError(f"unknown name '{node.id}' (expected a parameter)",
+                            getattr(node, "col_offset", 0)) from None
+    if isinstance(node, ast.BinOp):
+        a, b = _eval(node.left, values), _eval(node.right, values)
+        if isinstance(node.op, ast.Pow) and abs(b) > 1e3:
+            raise ExprError("exponent too large", node.col_offset)
+        return _BINOPS[type(node.op)](a, b)
+    if isinstance(node, ast.UnaryOp):
+        v = _eval(node.operand, values)
+        return -v if isinstance(node.op, ast.USub) else v
+    if isinstance(node, ast.Compare):
+        left = _eval(node.left, values)
+        for op, comp in zip(node.ops, node.comparators):
+            right = _eval(comp, values)
+            if not _CMPOPS[type(op)](left, right):
+                return 0.0
+            left = right
+        return 1.0
+    if isinstance(node, ast.IfExp):
+        return _eval(node.body, values) if _eval(node.test, values) else _eval(node.orelse, values)
+    if isinstance(node, ast.Call):
+        return FUNCTIONS[node.func.id](*[_eval(a, values) for a in node.args])
+    raise ExprError("unsupported expression")  # unreachable: _check rejects it
+
+
+def evaluate_all(exprs: dict, base: dict | None = None) -> tuple[dict, dict]:
+    """Evaluate named expressions that may refer to each other, in dependency order.
+
+    Returns (values, errors) where errors maps a name to an ExprError; a cycle is
+    an error on every name in it.
+    """
+    values = dict(base or {})
+    errors: dict = {}
+    state: dict = {}
+
+    def visit(name, stack):
+        if name in values and name not in exprs:
+            return True
+        if state.get(name) == "done":
+            return name in values
+        if state.get(name) == "busy":
+            cyc = stack[stack.index(name):] + [name]
+            for n in cyc[:-1]:
+                errors.setdefault(n, ExprError("parameters refer to each other in a circle: "
+                                               + " -> ".join(cyc)))
+            return False
+        state[name] = "busy"
+        ok = True
+        for dep in sorted(exprs[name].names):
+            if dep in exprs:
+                ok = visit(dep, stack + [name]) and ok
+        state[name] = "done"
+        if not ok or name in errors:
+            errors.setdefault(name, ExprError(f"'{name}' depends on a parameter with an error"))
+            return False
+        try:
+            values[name] = exprs[name].evaluate(values)
+        except ExprError as exc:
+            errors[name] = exc
+            return False
+        return True
+
+    for n in exprs:
+        visit(n, [])
+    return values, errors

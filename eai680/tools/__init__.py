@@ -1,0 +1,1 @@
+"""Thin front ends a person runs: the eai680 command and its subcommands."""
