@@ -8,6 +8,8 @@ The format (documented in full in docs/PATCH_FORMAT.md) is line-oriented:
     [case NAME]                    a named case:       name = expression (parameters,
                                                        machine settings or pot ids)
     [elements]                     one element a line: ID KIND field=value ...
+    [equations]                    unscaled equations for the static check:
+                                   d(NAME)/dt = expression   or   NAME = expression
 
 Every item keeps the path, line and column it came from, and the parsed Patch is a
 plain data structure (``Patch.to_dict()``) that other tools can read.
@@ -94,12 +96,29 @@ class ElementDecl:
 
 
 @dataclass
+class Equation:
+    """An unscaled problem equation, ``d(Ydot_c)/dt = ...`` or ``e = ...``.
+
+    Names in the expression are parameters, labelled problem variables and ``t``.
+    """
+
+    target: str
+    derivative: bool
+    expr: Expr
+    text: str
+    loc: Loc
+    value_col: int
+    comment: str = ""
+
+
+@dataclass
 class Patch:
     path: str
     machine: list = field(default_factory=list)
     parameters: list = field(default_factory=list)
     cases: dict = field(default_factory=dict)
     elements: list = field(default_factory=list)
+    equations: list = field(default_factory=list)
     lines: list = field(default_factory=list)
     warnings: list = field(default_factory=list)
 
@@ -204,7 +223,7 @@ def parse_text(text: str, path: str = "<patch>") -> Patch:
                 section = None
                 continue
             kind, arg = m.group(1).lower(), m.group(2)
-            if kind in ("machine", "parameters", "elements") and arg is None:
+            if kind in ("machine", "parameters", "elements", "equations") and arg is None:
                 section, case = kind, None
             elif kind == "case" and arg:
                 if not CASE_RE.match(arg):
@@ -233,6 +252,11 @@ def parse_text(text: str, path: str = "<patch>") -> Patch:
                 else:
                     seen_ids[el.id] = n
                     patch.elements.append(el)
+            continue
+        if section == "equations":
+            eq = _parse_equation(body, n, path, comment, err)
+            if eq is not None:
+                patch.equations.append(eq)
             continue
         a = _parse_assignment(body, n, path, comment, err, allow_name=(section != "parameters"))
         if a is None:
@@ -296,6 +320,34 @@ def _parse_assignment(body, n, path, comment, err, allow_name=True):
         err(n, vcol + exc.col, str(exc))
         return None
     return Assignment(name, expr, rhs.strip(), Loc(path, n, col), vcol + lead, comment)
+
+
+_DERIV_RE = re.compile(r"^\s*d\(\s*([A-Za-z_][A-Za-z0-9_]*)\s*\)\s*/\s*dt\s*$")
+
+
+def _parse_equation(body, n, path, comment, err):
+    lhs, eq, rhs = body.partition("=")
+    col = len(lhs) - len(lhs.lstrip()) + 1
+    if not eq:
+        err(n, col, f"expected 'd(NAME)/dt = expression' or 'NAME = expression', found "
+                    f"'{body.strip()}'")
+        return None
+    m = _DERIV_RE.match(lhs)
+    if m:
+        target, deriv = m.group(1), True
+    elif NAME_RE.match(lhs.strip()):
+        target, deriv = lhs.strip(), False
+    else:
+        err(n, col, f"expected d(NAME)/dt or NAME before '=', found '{lhs.strip()}'")
+        return None
+    vcol = len(body) - len(rhs) + 1
+    try:
+        expr = parse_expr(rhs)
+    except ExprError as exc:
+        err(n, vcol + exc.col, str(exc))
+        return None
+    lead = len(rhs) - len(rhs.lstrip())
+    return Equation(target, deriv, expr, rhs.strip(), Loc(path, n, col), vcol + lead, comment)
 
 
 def _parse_element(body, n, path, comment, err):

@@ -44,7 +44,7 @@ def trace_csv(run) -> str:
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(names)
     for i in range(len(run.T)):
-        w.writerow([f"{c[i]:.10g}" for c in cols])
+        w.writerow([f"{c[i] + 0.0:.10g}" for c in cols])
     return buf.getvalue()
 
 
