@@ -133,51 +133,57 @@ class Circuit:
 
     # ------------------------------------------------------------- evaluation
     def signals(self, x):
-        """All element outputs y and raw nonlinear outputs aux at integrator state x."""
-        n = self.n_sig
-        y = np.zeros(n)
-        aux = np.zeros(n)
-        y[ONE] = 1.0
-        y[self.int_sig] = x
+        """All element outputs y and raw nonlinear outputs aux at integrator state x.
+
+        x may carry leading batch axes (..., n_integrators); y is then (..., n_signals).
+        """
+        x = np.asarray(x, dtype=float)
+        shape = x.shape[:-1] + (self.n_sig,)
+        y = np.zeros(shape)
+        aux = np.zeros(shape)
+        y[..., ONE] = 1.0
+        y[..., self.int_sig] = x
         for (lin, lin_idx, nlg), K in zip(self.groups, self.K):
             if K is not None:
-                y[lin_idx] = K @ y
+                y[..., lin_idx] = y @ K.T
             for key, g in nlg:
                 idx = g["idx"]
                 if key == "mul":
-                    raw = -g["c"] * y[g["xi"]] * y[g["yi"]]
+                    raw = -g["c"] * y[..., g["xi"]] * y[..., g["yi"]]
                 elif key == "sqrt":
-                    dom = g["c"] * (g["W"] @ y)
+                    dom = g["c"] * (y @ g["W"].T)
                     raw = -np.sqrt(np.maximum(dom, 0.0))
                 elif key == "div":
-                    v = y[g["vi"]]
+                    v = y[..., g["vi"]]
                     with np.errstate(divide="ignore", invalid="ignore"):
-                        raw = g["c"] * (g["W"] @ y) / v
-                else:  # fn
-                    xv = g["gi"] * y[g["xi"]]
-                    seg = (np.clip(xv[:, None], g["lo_x"], g["hi_x"]) - g["lo_x"]) * g["slope"]
+                        raw = g["c"] * (y @ g["W"].T) / v
+                else:  # fn: straight segments, end segments extended
+                    xv = g["gi"] * y[..., g["xi"]]
+                    with np.errstate(invalid="ignore"):
+                        seg = (np.clip(xv[..., None], g["lo_x"], g["hi_x"]) - g["lo_x"]) * g["slope"]
                     seg = np.where(np.isfinite(seg), seg, 0.0)
-                    raw = (g["y0"] + seg.sum(axis=1)
+                    raw = (g["y0"] + seg.sum(axis=-1)
                            + g["s_first"] * np.minimum(xv - g["x0"], 0.0)
                            + g["s_last"] * np.maximum(xv - g["x_last"], 0.0))
-                aux[idx] = raw
+                aux[..., idx] = raw
                 out = raw
                 if g["clip"] > 0:
                     out = np.where(self.bits[g["hi"]], g["clip"],
                                    np.where(~self.bits[g["lo"]], -g["clip"], raw))
-                y[idx] = out
+                y[..., idx] = out
         return y, aux
 
     def deriv(self, x):
+        """(integrator derivatives, signals, raw nonlinear outputs, raw integrator inputs)."""
         y, aux = self.signals(x)
-        rd = self.D @ y
+        rd = y @ self.D.T
         return rd * self.opmask, y, aux, rd
 
     def surface_values(self, y, aux, rd):
         if not len(self.off0):
-            return np.zeros(0)
-        ext = np.concatenate((y, aux, rd))
-        return self.S @ ext + np.where(self.bits, self.off1, self.off0)
+            return np.zeros(y.shape[:-1] + (0,))
+        ext = np.concatenate((y, aux, rd), axis=-1)
+        return ext @ self.S.T + np.where(self.bits, self.off1, self.off0)
 
     def consistent_bits(self, x, bits=None, max_iter=20):
         """Bits that agree with the surfaces at state x (the start of a run, or static test).
@@ -192,7 +198,7 @@ class Circuit:
             _, y, aux, rd = self.deriv(x)
             ext = np.concatenate((y, aux, rd))
             mid = (self.off0 + self.off1) / 2
-            new = (self.S @ ext + mid) > 0 if ns else bits
+            new = (ext @ self.S.T + mid) > 0 if ns else bits
             if np.array_equal(new, bits):
                 return bits
             bits = new
@@ -208,7 +214,7 @@ class Circuit:
         for _, _, nlg in self.groups:
             for key, g in nlg:
                 if key == "sqrt":
-                    dom = g["c"] * (g["W"] @ y)
+                    dom = g["c"] * (y @ g["W"].T)
                     for el, v in zip(g["els"], dom):
                         if v < -tol:
                             out.append((el.id, f"square-root form with input {v:.6g} MU "
