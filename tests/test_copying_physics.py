@@ -111,3 +111,18 @@ def test_every_case_runs_and_rescaled_variants_do_not_overload():
 def test_default_case_is_b_extension():
     r = eai680.run(PATCH)
     assert r.model.values.case == "B-extension"
+
+
+def test_time_scale_changes_computer_time_only():
+    """B_s enters every integrator pot; problem-time traces must not depend on it.
+
+    Tolerance 1e-7 FS: both runs are integrated to rtol 1e-8 in their own computer time.
+    """
+    a = eai680.run(PATCH, case="B-retraction", set={"e_o": 0.001})
+    b = eai680.run(PATCH, case="B-retraction", set={"e_o": 0.001, "B_s": 200})
+    assert b.T[-1] == pytest.approx(2 * a.T[-1])
+    np.testing.assert_allclose(a.t, b.t, rtol=1e-12)
+    p = a.model.values.params
+    for name in ("e", "Y_c", "P_L", "CTN"):
+        fs = p[SCALES[name]]
+        assert np.max(np.abs(a.trace(name) - b.trace(name))) / fs < 1e-7, name
