@@ -188,6 +188,10 @@ def parse_field(spec: FieldSpec, text: str, col: int):
             scale_expr = parse_expr(scale)
         except ExprError:
             return Label(s, None, 1.0, None, col)
+        if "(" in scale:
+            # a function in the scale (e.g. [P_L/sqrt(s_PL)]) marks a nonlinear variable:
+            # it describes the output but cannot be unscaled by one factor
+            return Label(s, None, 1.0, None, col)
         return Label(s, name, -1.0 if sign == "-" else 1.0, scale_expr, col)
     if t == "points":
         pts = []

@@ -15,7 +15,7 @@ MAX_EXPR_CHARS = 500  # longer than any real pot grouping; bounds parse cost on 
 
 
 def _sgn(x: float) -> float:
-    return float((x > 0) - (x < 0))
+    return float(x > 0) - float(x < 0)
 
 
 FUNCTIONS = {

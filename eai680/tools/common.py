@@ -1,6 +1,7 @@
 """What every subcommand shares: loading a patch and turning errors into exit codes."""
 from __future__ import annotations
 
+import os
 import sys
 
 from ..errors import EmulatorError, PatchErrors, RunFault, UsageError
@@ -31,3 +32,10 @@ def guarded(fn, args) -> int:
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:
+        # the reader (e.g. `| head`) went away: not an error of ours
+        try:
+            sys.stdout = open(os.devnull, "w")
+        except OSError:
+            pass
+        return EXIT_OK

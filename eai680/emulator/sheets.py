@@ -1,0 +1,343 @@
+"""The potentiometer assignment sheet, the amplifier sheet, and checking a prepared sheet.
+
+The pot sheet is built from the parsed patch and the resolved numbers of one case, not
+from a compiled model: a pot set outside 0..1 makes compile_patch refuse the patch, and
+that is exactly the row a person needs to see. One row per pot: id, the grouping it
+stands for (as written, and with the scale parameters s_* replaced by their numbers, as
+Appendix C writes it), the problem value k, the setting to 4 decimals, the gain of each
+input it feeds, where its input comes from and its output goes, and flags.
+
+The amplifier sheet needs the compiled model: static values at IC (circuit.Circuit) and,
+optionally, the expected maximum from a run.
+"""
+from __future__ import annotations
+
+import csv
+import io
+import math
+import re
+from dataclasses import dataclass, field
+
+from ..blocks.base import Conn, ExprField, Label, LogicRef
+from ..errors import UsageError
+from .compile import POT_POOR_ACCURACY
+from .expr import ExprError
+from .patchfile import Patch
+from .resolve import resolve
+
+SETTING_DECIMALS = 4          # the 680's pot dials read 4 decimals (docs/EAI680.md)
+VERIFY_TOL = 1e-4             # a sheet setting further than one dial step from the patch is wrong
+_FLOAT_SLACK = 1e-9           # so 0.9232 vs 0.9231 (one step) is not lost to binary rounding
+POT_COLUMNS = ("pot", "stands_for", "scaled", "value", "setting", "gain", "input", "output",
+               "flags")
+AMP_COLUMNS = ("amplifier", "kind", "output", "scaled", "inputs", "expected_max_MU",
+               "static_MU", "static_input_MU_per_s", "flags")
+SCALE_PREFIX = "s_"           # parameters named s_* are magnitude scales of computer variables
+_NAME_RE = re.compile(r"(?<![A-Za-z0-9_.])([A-Za-z_][A-Za-z0-9_]*)")
+
+
+@dataclass
+class PotRow:
+    id: str
+    stands_for: str
+    scaled: str
+    value: float | None
+    gains: list             # one per consumer: "10", "1", "fb", "ic"
+    input: str
+    outputs: list           # "A020.in", "A012.fb", ...
+    flags: list
+    line: int
+    error: str = ""
+
+    @property
+    def setting(self) -> str:
+        return "" if self.value is None else f"{self.value:.{SETTING_DECIMALS}f}"
+
+    def cells(self) -> list:
+        value = "" if self.value is None else f"{self.value:.6g}"
+        return [self.id, self.stands_for, self.scaled, value, self.setting,
+                "; ".join(self.gains) or "-", self.input, "; ".join(self.outputs) or "-",
+                "; ".join(self.flags)]
+
+
+@dataclass
+class AmpRow:
+    id: str
+    kind: str
+    output: str
+    scaled: str
+    inputs: str
+    expected_max: float | None
+    static: float | None
+    static_input: float | None
+    flags: list = field(default_factory=list)
+
+    def cells(self) -> list:
+        def num(v):
+            return "" if v is None else f"{v + 0.0:.4f}"
+        return [self.id, self.kind, self.output, self.scaled, self.inputs,
+                num(self.expected_max), num(self.static), num(self.static_input),
+                "; ".join(self.flags)]
+
+
+def substitute_scales(text: str, params: dict) -> str:
+    """``s_Q*2*beta_e/(s_PL*B_s*10*V_o)`` -> ``4*2*beta_e/(600*B_s*10*V_o)``."""
+    def rep(m):
+        name = m.group(1)
+        if name.startswith(SCALE_PREFIX) and name in params:
+            return f"{params[name]:g}"
+        return name
+    return _NAME_RE.sub(rep, text)
+
+
+def consumers(patch: Patch) -> dict:
+    """Source id -> [(consumer id, port, gain text)] for every wire in the patch.
+
+    The gain is the input's gain for summer, integrator and high-gain inputs, "fb" for a
+    feedback path, "ic" for an integrator's IC input, "logic" for comparator logic, else 1.
+    """
+    out: dict = {}
+
+    def add(src, who, port, gain):
+        out.setdefault(src, []).append((who, port, gain))
+
+    for d in patch.elements:
+        for port, v in d.fields.items():
+            if isinstance(v, tuple) and v and isinstance(v[0], Conn):
+                for c in v:
+                    add(c.src, d.id, port, f"{c.gain:g}")
+            elif isinstance(v, Conn):
+                gain = {"fb": "fb", "ic": "ic"}.get(port, f"{v.gain:g}")
+                add(v.src, d.id, port, gain)
+            elif isinstance(v, LogicRef):
+                add(v.src, d.id, port, "logic")
+    return out
+
+
+def _pot_value(decl, values):
+    """(k, source note, error text) of one pot under the resolved values."""
+    if decl.id in values.set_pots:
+        return values.set_pots[decl.id], values.set_pot_src[decl.id], ""
+    try:
+        return decl.fields["k"].expr.evaluate(values.params), "", ""
+    except ExprError as exc:
+        return None, "", str(exc)
+
+
+def pot_sheet(patch: Patch, case: str | None = None, overrides: dict | None = None):
+    """(rows, Values): the pot assignment sheet of one case; never refuses an impossible pot."""
+    values, _ = resolve(patch, case, overrides)
+    wires = consumers(patch)
+    rows = []
+    for d in patch.elements:
+        if d.kind != "pot":
+            continue
+        k, src, err = _pot_value(d, values)
+        text = d.fields["k"].expr.text
+        scaled = substitute_scales(text, values.params)
+        if src:
+            text = f"{k:.6g} (set by {src}; the patch says {text})"
+            scaled = f"{k:.6g}"
+        feeds = wires.get(d.id, [])
+        outputs = [f"{who}.{port}" + (" (feedback)" if port == "fb" else "")
+                   for who, port, _ in feeds]
+        flags = []
+        if err:
+            flags.append("error")
+        elif not (0.0 <= k <= 1.0):
+            flags.append("impossible")
+        elif 0.0 < k < POT_POOR_ACCURACY:
+            flags.append("poor accuracy")
+        if not feeds:
+            flags.append("unused")
+        if "inferred" in d.comment.lower():
+            flags.append("inferred")
+        rows.append(PotRow(d.id, text, scaled, k, [g for _, _, g in feeds],
+                           d.fields["in"].src, outputs, flags, d.loc.line, err))
+    rows.sort(key=lambda r: r.id)
+    return rows, values
+
+
+def _inputs_text(decl) -> str:
+    """The wires into an amplifier as written: ``P021:10, P022, fb=P012``."""
+    parts = []
+    for port, v in decl.fields.items():
+        if isinstance(v, tuple) and v and isinstance(v[0], Conn):
+            parts.append(", ".join(c.src + ("" if c.gain == 1 else f":{c.gain:g}") for c in v))
+        elif isinstance(v, Conn):
+            parts.append(v.src if port == "in" else f"{port}={v.src}")
+        elif isinstance(v, ExprField) and port != "rate":
+            parts.append(f"{port}={v.expr.text}")
+    return ", ".join(parts)
+
+
+def amplifier_sheet(model, run=None):
+    """Rows of the amplifier sheet of a compiled model; ``run`` (api.Run) gives the maxima."""
+    from .circuit import Circuit
+
+    circ = Circuit(model)
+    y = circ.settle(model.x0)
+    rawdot = model.D @ y
+    thr = model.values.machine["overload"]
+    params = model.values.params
+    rows = []
+    for el in model.elements.values():
+        if not el.kind.amplifier:
+            continue
+        d = el.decl
+        lab = d.fields.get("label")
+        out = lab.text if isinstance(lab, Label) else ""
+        peak = run.peak(el.id) if run is not None else None
+        static_in = None
+        if el.kind.keyword == "int":
+            static_in = float(rawdot[el.p["state"]])
+        flags = []
+        if peak is not None and peak > thr:
+            flags.append(f"overload (> {thr:g} MU)")
+        if abs(y[el.sig]) > thr:
+            flags.append("overloaded at IC")
+        if "inferred" in d.comment.lower():
+            flags.append("inferred")
+        rows.append(AmpRow(el.id, d.kind, out, substitute_scales(out, params),
+                           _inputs_text(d), peak, float(y[el.sig]), static_in, flags))
+    return rows
+
+
+# ------------------------------------------------------------------ formatting
+def format_table(columns, rows, fmt: str) -> str:
+    """Rows of cells as aligned text, CSV or a Markdown table."""
+    if fmt == "csv":
+        buf = io.StringIO()
+        w = csv.writer(buf, lineterminator="\n")
+        w.writerow(columns)
+        w.writerows(rows)
+        return buf.getvalue()
+    if fmt == "md":
+        def esc(c):
+            return str(c).replace("|", "\\|")
+        lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+        lines += ["| " + " | ".join(esc(c) for c in r) + " |" for r in rows]
+        return "\n".join(lines) + "\n"
+    widths = [max(len(str(c)) for c in col) for col in zip(columns, *rows)]
+    lines = []
+    for r in [list(columns)] + [list(r) for r in rows]:
+        lines.append("  ".join(str(c).ljust(w) for c, w in zip(r, widths)).rstrip())
+    return "\n".join(lines) + "\n"
+
+
+# ------------------------------------------------------------------ verify
+@dataclass
+class SheetEntry:
+    pot: str
+    setting: float | None
+    line: int
+
+
+_POT_KEYS = ("pot", "id")
+_SETTING_KEYS = ("setting", "k")
+
+
+def read_sheet(path: str) -> list:
+    """Read a prepared pot sheet (CSV with a header row); raise UsageError with the line.
+
+    The pot id column is ``pot`` (or ``id``), the setting column ``setting`` (or ``k``);
+    other columns are ignored, as are blank lines and lines starting with '#'. A blank
+    setting is kept as None (reported as missing, not as unreadable).
+    """
+    try:
+        with open(path, "rb") as fh:
+            data = fh.read(2_000_001)
+    except FileNotFoundError:
+        raise UsageError(f"{path}: no such file") from None
+    except IsADirectoryError:
+        raise UsageError(f"{path}: is a directory, expected a CSV sheet") from None
+    except OSError as exc:
+        raise UsageError(f"{path}: cannot read: {exc.strerror}") from None
+    if len(data) > 2_000_000 or b"\x00" in data:
+        raise UsageError(f"{path}:1: not a CSV text file")
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        line = data[:exc.start].count(b"\n") + 1
+        raise UsageError(f"{path}:{line}: not UTF-8 text, expected a CSV sheet") from None
+    reader = csv.reader(io.StringIO(text))
+    header, hline = None, 0
+    entries = []
+    try:
+        for row in reader:
+            line = reader.line_num
+            if not row or not "".join(row).strip() or row[0].lstrip().startswith("#"):
+                continue
+            if header is None:
+                header, hline = [c.strip().lower() for c in row], line
+                pc = next((header.index(k) for k in _POT_KEYS if k in header), None)
+                sc = next((header.index(k) for k in _SETTING_KEYS if k in header), None)
+                if pc is None or sc is None:
+                    raise UsageError(f"{path}:{line}: expected a header row with a 'pot' (or "
+                                     f"'id') column and a 'setting' (or 'k') column, found "
+                                     f"{','.join(row)!r}")
+                continue
+            if len(row) <= max(pc, sc):
+                raise UsageError(f"{path}:{line}: expected at least {max(pc, sc) + 1} columns "
+                                 f"(as the header on line {hline}), found {len(row)}")
+            pot, s = row[pc].strip(), row[sc].strip()
+            if not pot:
+                raise UsageError(f"{path}:{line}: empty pot id")
+            if not s:
+                entries.append(SheetEntry(pot, None, line))
+                continue
+            try:
+                v = float(s)
+            except ValueError:
+                raise UsageError(f"{path}:{line}: pot {pot}: expected a setting such as "
+                                 f"0.9231, found {s!r}") from None
+            if not math.isfinite(v):
+                raise UsageError(f"{path}:{line}: pot {pot}: setting {s!r} is not a number")
+            entries.append(SheetEntry(pot, v, line))
+    except csv.Error as exc:
+        raise UsageError(f"{path}:{reader.line_num}: not readable as CSV: {exc}") from None
+    if header is None:
+        raise UsageError(f"{path}:1: empty sheet: expected a header row with 'pot' and "
+                         "'setting' columns")
+    return entries
+
+
+def verify_sheet(patch: Patch, entries: list, case: str | None = None,
+                 overrides: dict | None = None, sheet_path: str = "<sheet>") -> list:
+    """Mismatches between a prepared sheet and the patch, as (pot id, message), by pot id."""
+    rows, _ = pot_sheet(patch, case, overrides)
+    want = {r.id: r for r in rows}
+    found: dict = {}
+    out = []
+    for e in entries:
+        where = f"{sheet_path}:{e.line}"
+        if e.pot in found:
+            out.append((e.pot, f"{where}: {e.pot} listed twice (first on line "
+                               f"{found[e.pot].line})"))
+            continue
+        found[e.pot] = e
+        r = want.get(e.pot)
+        if r is None:
+            what = patch.element(e.pot)
+            why = f"a {what.kind}, not a pot" if what is not None else "not an element"
+            out.append((e.pot, f"{where}: {e.pot} is on the sheet but is {why} of {patch.path}"))
+            continue
+        if e.setting is None:
+            out.append((e.pot, f"{where}: {e.pot}: no setting given (patch: {r.setting})"))
+            continue
+        if not 0.0 <= e.setting <= 1.0:
+            out.append((e.pot, f"{where}: {e.pot}: setting {e.setting:g} is outside 0..1, "
+                               "a pot cannot be set there"))
+        if r.value is None:
+            out.append((e.pot, f"{where}: {e.pot}: the patch's setting cannot be evaluated: "
+                               f"{r.error}"))
+        elif abs(e.setting - r.value) > VERIFY_TOL + _FLOAT_SLACK:
+            out.append((e.pot, f"{where}: {e.pot}: sheet {e.setting:.{SETTING_DECIMALS}f}, "
+                               f"patch {r.value:.{SETTING_DECIMALS}f} (differs by "
+                               f"{abs(e.setting - r.value):.4g})"))
+    for r in rows:
+        if r.id not in found:
+            out.append((r.id, f"{patch.path}:{r.line}: {r.id} is in the patch (setting "
+                              f"{r.setting or '?'}) but missing from the sheet"))
+    out.sort(key=lambda m: m[0])
+    return out

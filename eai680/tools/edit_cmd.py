@@ -1,0 +1,93 @@
+"""eai680 set / eai680 diff: edit a patch file in place; compare two patches by meaning.
+
+set exit codes: 0 written (or nothing to change); 2 refused, the file left byte-identical
+(an unknown name, a bad value, or an edit that would make the patch invalid).
+diff exit codes: 0 the same in meaning; 1 they differ; 2 bad input.
+"""
+from __future__ import annotations
+
+import re
+import sys
+
+from ..emulator import edit
+from ..emulator.api import load
+from ..errors import PatchErrors
+from .common import EXIT_BAD_INPUT, EXIT_FINDINGS, EXIT_OK
+
+
+def add_parsers(sub):
+    s = sub.add_parser("set", help="change parameters, pot settings or machine settings in "
+                                   "place (comments and layout kept)")
+    s.add_argument("patch")
+    s.add_argument("items", nargs="+", metavar="NAME=VALUE",
+                   help="a parameter, pot id or machine setting and its new value")
+    s.add_argument("--case", help="edit (or add) the assignment in this case instead")
+    s.add_argument("--dry-run", action="store_true", help="check and show, write nothing")
+    s.set_defaults(func=cmd_set)
+    d = sub.add_parser("diff", help="the semantic difference of two patches")
+    d.add_argument("a")
+    d.add_argument("b")
+    d.add_argument("--settings", action="store_true",
+                   help="also list evaluated pot settings that differ, per common case")
+    d.set_defaults(func=cmd_diff)
+
+
+def cmd_set(args) -> int:
+    items = edit.parse_items(args.items)
+    try:
+        changes = edit.set_values(args.patch, items, args.case, args.dry_run)
+    except PatchErrors as exc:
+        for line in summarise(exc.errors):
+            print(line, file=sys.stderr)
+        print(f"refused: the edit would make {args.patch} invalid; file left unchanged",
+              file=sys.stderr)
+        return EXIT_BAD_INPUT
+    verb = "would change" if args.dry_run else "changed"
+    for ch in changes:
+        print(f"{args.patch}:{ch}")
+    real = [c for c in changes if c.old != c.new]
+    print(f"{verb} {len(real)} value{'s' if len(real) != 1 else ''} in {args.patch}")
+    if args.case is None:
+        patch = load(args.patch)
+        for name, _ in items:
+            over = edit.overriding_cases(patch, name)
+            if over:
+                print(f"note: {name} is set in case(s) {', '.join(over)}, which keep their own "
+                      "value (use --case to edit one)")
+    return EXIT_OK
+
+
+_CASE_TAG = re.compile(r" \(case '([^']*)'\)")
+
+
+def summarise(diags) -> list:
+    """One line per distinct problem, with the cases it appears in merged."""
+    groups: dict = {}
+    for d in diags:
+        cases = _CASE_TAG.findall(d.message)
+        key = (d.path, d.line, d.col, _CASE_TAG.sub("", d.message))
+        groups.setdefault(key, []).extend(cases)
+    out = []
+    for (path, line, col, msg), cases in groups.items():
+        where = ""
+        if len(cases) == 1:
+            where = f" (case '{cases[0]}')"
+        elif cases:
+            where = f" (in {len(cases)} cases: {', '.join(cases[:3])}{', ...' if len(cases) > 3 else ''})"
+        out.append(f"{path}:{line}:{col}: {msg}{where}")
+    return out
+
+
+def cmd_diff(args) -> int:
+    pa, pb = load(args.a), load(args.b)
+    lines = edit.semantic_diff(pa, pb, "a", "b")
+    if args.settings:
+        lines += edit.settings_diff(pa, pb)
+    for line in lines:
+        print(line)
+    if not lines:
+        print(f"{args.a} and {args.b}: the same in meaning")
+        return EXIT_OK
+    print(f"{len(lines)} difference{'s' if len(lines) != 1 else ''} (a = {args.a}, "
+          f"b = {args.b})", file=sys.stderr)
+    return EXIT_FINDINGS

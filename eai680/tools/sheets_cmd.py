@@ -1,0 +1,93 @@
+"""eai680 pots: the pot assignment sheet, the amplifier sheet, and checking a prepared sheet.
+
+Exit codes: 0 printed (or a sheet verified clean); 1 a pot the patch cannot set
+(outside 0..1), or a prepared sheet with mismatches; 2 bad input (an unreadable patch
+or sheet, an unknown case, a bad --set).
+"""
+from __future__ import annotations
+
+import sys
+
+from ..emulator import sheets
+from ..emulator.api import load
+from ..emulator.compile import compile_patch
+from ..emulator.resolve import default_case, parse_overrides
+from ..errors import RunFault, UsageError
+from .common import EXIT_FINDINGS, EXIT_OK
+
+
+def add_parsers(sub):
+    p = sub.add_parser("pots", help="print the pot assignment sheet (or --amplifiers), or "
+                                    "--verify a prepared sheet")
+    p.add_argument("patch")
+    p.add_argument("--case", help="named case (default: the patch's default_case)")
+    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                   help="set a parameter, pot id or machine setting (repeatable)")
+    p.add_argument("--format", choices=("text", "csv", "md"), default="text",
+                   help="output format (default: text)")
+    p.add_argument("--amplifiers", action="store_true",
+                   help="print the amplifier sheet instead (runs the case for the maxima)")
+    p.add_argument("--no-run", action="store_true",
+                   help="with --amplifiers: skip the run (no expected maxima)")
+    p.add_argument("--verify", metavar="SHEET.csv",
+                   help="check a prepared sheet (CSV with pot and setting columns)")
+    p.set_defaults(func=cmd_pots)
+
+
+def cmd_pots(args) -> int:
+    patch = load(args.patch)
+    overrides = parse_overrides(args.set)
+    if args.verify and args.amplifiers:
+        raise UsageError("--verify checks a pot sheet; it cannot be combined with --amplifiers")
+    if args.verify:
+        return _verify(patch, args, overrides)
+    if args.amplifiers:
+        return _amplifiers(patch, args, overrides)
+    rows, values = sheets.pot_sheet(patch, args.case, overrides)
+    text = sheets.format_table(sheets.POT_COLUMNS, [r.cells() for r in rows], args.format)
+    if args.format == "text":
+        print(f"Pot assignment sheet: {patch.path}, case {values.case or '(none)'}, "
+              f"B_s = {values.machine['time_scale']:g} ({len(rows)} pots)")
+    sys.stdout.write(text)
+    bad = [r for r in rows if "impossible" in r.flags or "error" in r.flags]
+    for r in bad:
+        why = r.error or f"setting {r.value:.6g} is outside 0..1"
+        print(f"{patch.path}:{r.line}: pot {r.id}: {why}", file=sys.stderr)
+    return EXIT_FINDINGS if bad else EXIT_OK
+
+
+def _verify(patch, args, overrides) -> int:
+    entries = sheets.read_sheet(args.verify)
+    found = sheets.verify_sheet(patch, entries, args.case, overrides, args.verify)
+    case = args.case or default_case(patch)
+    if not found:
+        print(f"{args.verify}: clean: {len(entries)} pot settings agree with {patch.path} "
+              f"(case {case or '(none)'}) within {sheets.VERIFY_TOL:g}")
+        return EXIT_OK
+    for _, msg in found:
+        print(msg)
+    n = len(found)
+    print(f"{n} mismatch{'es' if n != 1 else ''} between {args.verify} and {patch.path} "
+          f"(case {case or '(none)'})", file=sys.stderr)
+    return EXIT_FINDINGS
+
+
+def _amplifiers(patch, args, overrides) -> int:
+    from ..emulator.api import run
+
+    model = compile_patch(patch, args.case, overrides)
+    r = None
+    if not args.no_run:
+        try:
+            r = run(model)
+        except RunFault as exc:
+            print(f"run fault, no expected maxima: {exc}", file=sys.stderr)
+    rows = sheets.amplifier_sheet(model, r)
+    if args.format == "text":
+        print(f"Amplifier sheet: {patch.path}, case {model.values.case or '(none)'}, "
+              f"B_s = {model.time_scale:g} ({len(rows)} amplifiers; static values at IC; "
+              f"expected maxima {'from a run' if r is not None else 'not run'})")
+    sys.stdout.write(sheets.format_table(sheets.AMP_COLUMNS, [x.cells() for x in rows],
+                                         args.format))
+    return EXIT_OK
+

@@ -1,0 +1,68 @@
+"""eai680 static: the static check, integrators held in IC (or at test values).
+
+Exit codes: 0 every stated equation agrees within --tol; 1 any disagrees (or cannot be
+evaluated at the test values); 2 bad input (a bad patch, --ic, --tol, or an equation
+whose variable the patch does not label).
+"""
+from __future__ import annotations
+
+import sys
+
+from ..emulator import static
+from ..emulator.api import load
+from ..emulator.compile import compile_patch
+from ..emulator.resolve import parse_overrides
+from .common import EXIT_FINDINGS, EXIT_OK
+
+
+def add_parsers(sub):
+    p = sub.add_parser("static", help="static check: integrators held, every output and "
+                                      "integrator input compared with the unscaled equations")
+    p.add_argument("patch")
+    p.add_argument("--case", help="named case (default: the patch's default_case)")
+    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                   help="set a parameter, pot id or machine setting (repeatable)")
+    p.add_argument("--ic", action="append", default=[], metavar="NAME=VALUE",
+                   help="hold an integrator at a test value: an integrator id in MU "
+                        "(A035=0.25) or the label of one in problem units (Ydot_c=1.2)")
+    p.add_argument("--tol", type=float, default=static.DEFAULT_TOL,
+                   help=f"largest difference, MU of the variable's full scale (default "
+                        f"{static.DEFAULT_TOL:g}: exact arithmetic; ~1e-3 for console readings)")
+    p.add_argument("--equations", metavar="FILE",
+                   help="take the unscaled equations from FILE's [equations] section (patch "
+                        "syntax, e.g. a problem file) instead of the patch's")
+    p.add_argument("--format", choices=("text", "csv"), default="text")
+    p.set_defaults(func=cmd_static)
+
+
+def cmd_static(args) -> int:
+    patch = load(args.patch)
+    model = compile_patch(patch, args.case, parse_overrides(args.set))
+    eqs = load(args.equations).equations if args.equations else None
+    res = static.static_check(model, static.parse_ic(args.ic), args.tol, eqs)
+    if args.format == "csv":
+        sys.stdout.write(static.table(res, "csv"))
+    else:
+        held = ", ".join(f"{el.id}={v + 0.0:.6g}" for el, v in zip(model.integrators, res.x))
+        print(f"Static check: {patch.path}, case {model.values.case or '(none)'}, "
+              f"B_s = {model.time_scale:g}; integrators held at (MU): {held}")
+        sys.stdout.write(static.table(res, "text"))
+        for r in res.rows:
+            if r.note:
+                print(f"note: {r.element} {r.label}: {r.note}")
+        if res.overloaded:
+            print(f"note: static outputs past the overload level: {', '.join(res.overloaded)}")
+        w = res.worst
+        worst = f"; largest difference {w.diff_mu:.3g} MU at {w.element} {w.label}" if w else ""
+        if not res.equations:
+            print("no [equations] stated: outputs and integrator inputs computed, nothing "
+                  "to compare them with")
+        else:
+            print(f"{len(res.failures)} of {len(res.equations)} equations disagree beyond "
+                  f"{res.tol:g} MU{worst}")
+    for r in res.failures:
+        got = ("cannot be evaluated: " + r.note if r.expected is None else
+               f"gives {r.expected:.10g} (difference {r.diff:.3g}, {r.diff_mu:.3g} MU)")
+        print(f"{r.status}: {r.element} {r.label} = {r.problem:.10g} in the circuit; "
+              f"{r.source} {got}", file=sys.stderr)
+    return EXIT_FINDINGS if res.failures else EXIT_OK
