@@ -177,9 +177,6 @@ def test_check_compile_errors_of_every_case(cli, write_patch):
     ]
 
 
-@pytest.mark.xfail(strict=True, reason="run_cmd.check_patch checks only the named cases when a "
-                   "patch has any: the configuration a plain 'eai680 run' uses (no "
-                   "default_case) is never checked")
 def test_check_covers_the_run_without_a_case(cli, write_patch):
     path = write_patch("[parameters]\nk1 = 2\n[case ok]\nk1 = 0.5\n"
                        "[elements]\nP001 pot in=+1 k=k1\nA001 sum in=P001 label=[y/1]\n")
@@ -194,15 +191,15 @@ BAD_PATCHES = [
     ("not-utf8", b"[elements]\n\xff\xfe\n", "error: {p}:2: not UTF-8 text, expected a text "
                                            "patch file"),
     ("typo", b"[elemnts]\n", "{p}:1:1: unknown section '[elemnts]' (expected [machine], "
-                             "[parameters], [case NAME] or [elements])"),
+                             "[parameters], [case NAME], [elements] or [equations])"),
     ("kind-typo", b"[elements]\nP001 pott in=+1 k=0.5\n",
      "{p}:2:6: unknown element kind 'pott' (expected one of pot, sum, int, hg, mul, abs, dz, "
      "fn, cmp, switch)"),
     ("import", b"[parameters]\na = __import__('os').system('x')\n",
      "{p}:2:5: "),   # the message is unclear today (see test_parser_errors.py)
     ("class", b"[elements]\nP001 pot in=+1 k=().__class__\n",
-     "{p}:2:18: only numbers, parameter names, + - * / **, comparisons, 'a if c else b' and "
-     "simple functions are allowed here"),
+     "{p}:2:18: attribute access ('.__class__') is not allowed: only numbers, parameter "
+     "names, + - * / **, comparisons, 'a if c else b' and simple functions"),
 ]
 
 
@@ -233,9 +230,9 @@ def test_bad_patch_is_exit_2_with_the_reason(cli, tmp_path, command, data, reaso
     (["run", "{P}", "--set", "R"], "error: --set R: expected NAME=VALUE"),
     (["run", "{P}", "--set", "zz=1"], "error: --set zz: not a parameter, pot or machine setting "
                                       "of {P}"),
-    (["run", "{P}", "--set", "R=().__class__"], "error: --set R=().__class__: only numbers, "
-     "parameter names, + - * / **, comparisons, 'a if c else b' and simple functions are "
-     "allowed here"),
+    (["run", "{P}", "--set", "R=().__class__"], "error: --set R=().__class__: attribute access "
+     "('.__class__') is not allowed: only numbers, parameter names, + - * / **, comparisons, "
+     "'a if c else b' and simple functions"),
     (["run", "{P}", "--set", "R=__import__('os').system('x')"], None),
     (["run", "{P}", "--until", "-1"], "error: --until -1.0: expected a positive number of "
                                       "problem seconds"),
@@ -265,9 +262,6 @@ def test_usage_errors_are_exit_2(cli, argv):
     assert "Traceback" not in err
 
 
-@pytest.mark.xfail(strict=True, reason="run_cmd.cmd_run -> report.write_run: an OSError from "
-                   "os.makedirs/writing is not caught, so an unwritable --out is a traceback "
-                   "(exit 1)")
 def test_unwritable_out_is_exit_2(cli, patches_dir, tmp_path):
     blocker = tmp_path / "file"
     blocker.write_text("")
@@ -276,17 +270,12 @@ def test_unwritable_out_is_exit_2(cli, patches_dir, tmp_path):
     one_line_reason(err)
 
 
-@pytest.mark.xfail(strict=True, reason="expr: sqrt(1, 2) raises TypeError (no arity check), a "
-                   "traceback from 'eai680 check' instead of file:line:col")
 def test_wrong_number_of_arguments_is_exit_2(cli, write_patch):
     rc, _, err = cli("check", write_patch("[elements]\nP001 pot in=+1 k=sqrt(0.1, 2)\n"))
     assert rc == 2
     assert "Traceback" not in err
 
 
-@pytest.mark.xfail(strict=True, reason="solver.simulate allocates every trace row up front "
-                   "(np.arange(n_samp)); until/sample of 1e12 rows is a MemoryError traceback; "
-                   "compile should refuse it with the line of 'until'/'sample'")
 def test_absurd_number_of_trace_rows_is_exit_2(cli, patches_dir, tmp_path):
     rc, _, err = cli("run", patches_dir / "integrator_chain.patch", "--set", "sample=1e-12",
                      "--out", tmp_path)
@@ -294,9 +283,6 @@ def test_absurd_number_of_trace_rows_is_exit_2(cli, patches_dir, tmp_path):
     one_line_reason(err)
 
 
-@pytest.mark.xfail(strict=True, reason="resolve.resolve checks only time_scale, until and sample "
-                   "for > 0; rtol=0 and atol=0 reach the solver (RuntimeWarnings, then a "
-                   "'step size underflow' run fault that does not name the setting)")
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")
 def test_non_positive_tolerance_is_refused(cli, patches_dir, tmp_path):
     rc, _, err = cli("run", patches_dir / "integrator_chain.patch", "--set", "rtol=0",
@@ -305,9 +291,6 @@ def test_non_positive_tolerance_is_refused(cli, patches_dir, tmp_path):
     assert "rtol" in one_line_reason(err)
 
 
-@pytest.mark.xfail(strict=True, reason="compile._initial_state evaluates a division form with a "
-                   "zero divisor without np.errstate: a numpy RuntimeWarning (with a source "
-                   "line) is printed on stderr before the diagnostic")
 def test_zero_divisor_check_prints_only_the_diagnostic(write_patch):
     path = write_patch("[elements]\nP002 pot in=+1 k=0\nA003 hg in=+1 fb=M04\n"
                        "M04 mul x=A003 y=P002\n")
@@ -318,13 +301,17 @@ def test_zero_divisor_check_prints_only_the_diagnostic(write_patch):
         "circuit latches up)", "1 error"]
 
 
-@pytest.mark.xfail(strict=True, reason="report.trace_columns does not keep names unique: a label "
-                   "[A001/1] gives two 'A001' columns in trace.csv")
 def test_trace_column_names_are_unique(cli, write_patch, tmp_path):
+    """A label named like an element id would give two 'A001' columns: refused at compile."""
     path = write_patch("[elements]\nP001 pot in=+1 k=0.5 label=[A001/1]\nA001 sum in=P001\n")
-    rc, _, _ = cli("run", path, "--out", tmp_path)
+    rc, _, err = cli("run", path, "--out", tmp_path)
+    assert rc == 2
+    assert err.splitlines()[0] == (f"{path}:2:28: P001 label [A001/1]: 'A001' is also an "
+                                   "element id; a trace column would be ambiguous")
+    rc, _, _ = cli("run", write_patch("[elements]\nP001 pot in=+1 k=0.5 label=[y/1]\n"
+                                      "A001 sum in=P001\n"), "--out", tmp_path)
     header, _ = read_csv(tmp_path / "trace.csv")
-    assert len(set(header)) == len(header)
+    assert len(set(header)) == len(header) == 5
 
 
 # ------------------------------------------------------------------ subprocess

@@ -96,12 +96,16 @@ def test_pot_resolution_rounds_the_setting(run_text, k, resolution, expected):
     assert_allclose(r.mu("P001")[0], expected, rtol=0, atol=1e-15)
 
 
-@pytest.mark.parametrize("k, shown", [("1.2", "1.2"), ("-0.1", "-0.1"), ("1.00006", "1.0001")])
-def test_pot_setting_outside_0_to_1_is_an_error(diagnostics_of, k, shown):
+ABOVE_ONE = "divide the grouping by 10 and use a gain-10 input"
+BELOW_ZERO = "a pot cannot change sign; feed it from the opposite reference or through an inverter"
+
+
+@pytest.mark.parametrize("k, shown, advice", [("1.2", "1.2", ABOVE_ONE), ("-0.1", "-0.1", BELOW_ZERO),
+                                              ("1.00006", "1.0001", ABOVE_ONE)])
+def test_pot_setting_outside_0_to_1_is_an_error(diagnostics_of, k, shown, advice):
     text = patch(f"P001 pot in=+1 k={k}\n", machine="pot_resolution = 0.0001")
     # line 7 of the patch() text; the column is the value after k=
-    assert diagnostics_of(text) == [(7, 18, f"pot P001 setting {shown} is outside 0..1: "
-                                              "divide the grouping by 10 and use a gain-10 input")]
+    assert diagnostics_of(text) == [(7, 18, f"pot P001 setting {shown} is outside 0..1: {advice}")]
 
 
 def test_pot_below_one_hundredth_warns(diagnostics_of):
@@ -129,8 +133,6 @@ def test_more_inputs_of_one_gain_than_the_machine_offers(diagnostics_of):
         (4, 13, "A001: 3 inputs of gain 1, the machine offers 2 (machine setting inputs_per_gain)")]
 
 
-@pytest.mark.xfail(strict=True, reason="patchfile._parse_assignment parses 'gains = 1, 10' as "
-                   "one expression; a tuple is rejected, so no list of gains can be written")
 def test_machine_gains_setting_takes_a_list(run_text):
     r = run_text("[machine]\ngains = 1, 10, 100\n[elements]\nA001 sum in=+1:100\n")
     assert r.mu("A001")[0] == -100.0
@@ -272,9 +274,6 @@ def test_square_root_of_negative_input_at_run_time_is_a_run_fault(run_text):
     assert f.T > 0.2
 
 
-@pytest.mark.xfail(strict=True, reason="solver.fault_check runs only at accepted step ends, so a "
-                   "domain fault is reported up to a whole step late (T=0.95 for a crossing at "
-                   "T=0.2); it should be located like a switching surface")
 def test_square_root_run_fault_is_located(run_text):
     with pytest.raises(RunFault) as exc:
         run_text(patch(NEG_RAMP + SQRT))
@@ -318,10 +317,6 @@ def test_division_by_a_divisor_crossing_zero_is_a_run_fault(run_text):
 
 
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")
-@pytest.mark.xfail(strict=True, reason="with sqrt_negative=1 the division form is not checked at "
-                   "all: the divisor crossing 0 gives inf in a trace sample (fault_check looks "
-                   "at step ends only, not samples) and the output changes sign after; the "
-                   "RunFault text also advertises sqrt_negative=1 for the division form")
 def test_division_through_zero_never_leaves_non_finite_samples(run_text):
     try:
         # v = -(0.2 - 0.5 T) is exactly 0 at the sample T = 0.4
@@ -456,18 +451,12 @@ def test_overload_on_a_sine_counts_every_interval(run_text):
     assert o.time_over == pytest.approx(2 * (math.pi - 2 * a), abs=2 * EVENT_TOL)
 
 
-@pytest.mark.xfail(strict=True, reason="solver.simulate takes peaks only at samples and step ends, "
-                   "so peak_MU under-reads a peak between them (1.49984 for 1.5 here)")
 def test_overload_peak_between_samples(run_text):
     r = run_text(patch(OSC + "P001 pot in=A081 k=0.15\nA010 sum in=P001:10\n",
                        until=2 * math.pi, sample=0.3))
     assert r.overloads[0].peak_MU == pytest.approx(1.5, abs=1e-8)
 
 
-@pytest.mark.xfail(strict=True, reason="solver.simulate checks overloads and switching surfaces "
-                   "only at step ends; on a polynomial signal the error estimate is 0, the step "
-                   "grows fivefold each time and a pulse over the threshold inside one step is "
-                   "never seen (no overload, no comparator event)")
 def test_overload_inside_one_step_is_seen(run_text):
     """x = 1.5 (2T - T^2): over 1 MU for 1 - 1/sqrt(3) < T < 1 + 1/sqrt(3)."""
     parabola = ("P089 pot in=-1 k=0.5\nA090 int in=P089\n"         # T/2
@@ -514,9 +503,6 @@ def test_halt_drops_to_hold_at_the_first_overload(run_text):
     assert r.overloads[0].time_over == 0.0
 
 
-@pytest.mark.xfail(strict=True, reason="solver.simulate updates peaks with the step end before it "
-                   "truncates the run at the halt time, so peak_MU reports a value the held "
-                   "machine never reached")
 def test_halt_peak_is_the_held_value(run_text):
     r = run_text(patch(RAMP + "P001 pot in=A090 k=0.15\nA001 sum in=P001:10\n",
                        until=1.0, sample=0.05, machine="halt = 1"))

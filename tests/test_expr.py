@@ -50,8 +50,11 @@ def test_names_are_collected_and_evaluated():
 
 # (text, 0-based column of the refused part, message)
 REFUSED = [
-    ("().__class__", 0, NOT_ALLOWED),
-    ("2 * a.b", 4, NOT_ALLOWED),
+    ("().__class__", 0, "attribute access ('.__class__') is not allowed: only numbers, "
+                        "parameter names, + - * / **, comparisons, 'a if c else b' and simple "
+                        "functions"),
+    ("2 * a.b", 4, "attribute access ('.b') is not allowed: only numbers, parameter names, "
+                    "+ - * / **, comparisons, 'a if c else b' and simple functions"),
     ("x[0]", 0, NOT_ALLOWED),
     ("[1, 2]", 0, NOT_ALLOWED),
     ("{1: 2}", 0, NOT_ALLOWED),
@@ -74,8 +77,8 @@ REFUSED = [
     ("1 + __import__('os')", 4, "unknown function '__import__' (expected one of abs, cos, "
                                 "degrees, exp, log, log10, max, min, radians, sgn, sin, sqrt, "
                                 "tan)"),
-    ("max(1, key=2)", 0, "'max' takes plain arguments"),
-    ("sqrt()", 0, "'sqrt' takes plain arguments"),
+    ("max(1, key=2)", 0, "'max' takes 2 to 8 plain arguments, found 1"),
+    ("sqrt()", 0, "'sqrt' takes 1 plain argument, found 0"),
     ("1 +* 2", 3, "expected an arithmetic expression, could not read '1 +* 2'"),
     ("", 0, "expected an expression, found nothing"),
     ("1+" * 250 + "1", 0, f"expression longer than {MAX_EXPR_CHARS} characters"),
@@ -99,7 +102,8 @@ def test_calls_of_anything_but_a_function_name_are_refused():
     for text in ("__import__('os').system('x')", "(lambda: 1)()", "().__class__.__base__()"):
         with pytest.raises(ExprError) as exc:
             parse_expr(text)
-        assert str(exc.value).startswith("unknown function")
+        assert str(exc.value).startswith(("only plain function calls such as sqrt(x)",
+                                          "attribute access"))
 
 
 def test_names_cannot_reach_python():
@@ -116,7 +120,7 @@ def test_names_cannot_reach_python():
     ("0**-1", "division by zero in '0**-1'"),
     ("log(0)", "'log(0)' cannot be evaluated: math domain error"),
     ("sqrt(-1)", "'sqrt(-1)' cannot be evaluated: math domain error"),
-    ("exp(1000)", "'exp(1000)' cannot be evaluated: math range error"),
+    ("exp(1000)", "'exp(1000)' is too large to evaluate"),
     ("1e308*10", "'1e308*10' is not a finite number"),
     ("2**2000", "exponent too large"),
     ("zz + 1", "unknown name 'zz' (expected a parameter)"),
@@ -127,19 +131,12 @@ def test_evaluation_errors(text, message):
     assert str(exc.value) == message
 
 
-@pytest.mark.xfail(strict=True, reason="expr.Expr.evaluate: the errno tuple of an OverflowError "
-                   "leaks into the message: \"'10**400' cannot be evaluated: (34, 'Numerical "
-                   "result out of range')\"")
 def test_overflow_message_is_readable():
     with pytest.raises(ExprError) as exc:
         ev("10**400")
     assert "(34," not in str(exc.value)
 
 
-@pytest.mark.xfail(strict=True, reason="expr._check does not check how many arguments a function "
-                   "takes and Expr.evaluate does not catch TypeError, so sqrt(1, 2), min(1), "
-                   "sgn(1, 2) and (-8)**(1/3) (a complex number) raise TypeError: a traceback "
-                   "from 'eai680 check'")
 @pytest.mark.parametrize("text", ["sqrt(1, 2)", "min(1)", "sgn(1, 2)", "(-8)**(1/3)"])
 def test_wrong_arguments_are_an_expression_error(text):
     with pytest.raises(ExprError):
@@ -162,9 +159,6 @@ def test_evaluate_all_reports_cycles_and_their_dependents():
     assert str(errors["c"]) == "'c' depends on a parameter with an error"
 
 
-@pytest.mark.xfail(strict=True, reason="expr.parse_expr calls ast.parse without catching warnings: "
-                   "'1if 1 else 0' prints '<unknown>:1: SyntaxWarning: invalid decimal literal' "
-                   "on stderr (twice from 'eai680 check')")
 def test_parsing_prints_no_python_warnings():
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")

@@ -226,9 +226,6 @@ def _crashes(text):
     return False
 
 
-@pytest.mark.xfail(strict=True, reason="compile._Compiler.build goes on to _surfaces after an "
-                   "unknown source left el.ins empty; stamps.surfaces then indexes el.ins[0] "
-                   "for abs and dz: IndexError (e.g. 'A002 abs in=A099')")
 def test_random_circuits_with_unknown_sources_give_located_errors():
     """As above, with an undeclared source in the pool (find(), not @given, so an expected
     failure writes nothing into .hypothesis/)."""
@@ -389,9 +386,6 @@ def _escapes(args):
     return False
 
 
-@pytest.mark.xfail(strict=True, reason="expr: a call with the wrong number of arguments "
-                   "(sqrt(a, b), min(a)) or a negative base to a fractional power raises "
-                   "TypeError from Expr.evaluate instead of ExprError")
 def test_well_formed_expressions_evaluate_or_give_expression_errors():
     """Arithmetic built from the allowed grammar (functions with 1 to 3 arguments): the
     search for an expression that escapes ExprError must come back empty. (find(), not

@@ -31,11 +31,11 @@ PARSE_ERRORS = [
     ("case-name", "[case a/b]\n", 1, 1, "case name 'a/b': expected letters, digits, - _ . +"),
     ("case-twice", "[case x]\n[case x]\n", 2, 1, "case 'x' defined twice (first at line 1)"),
     ("case-without-name", "  [case]\n", 1, 3,
-     "unknown section '[case]' (expected [machine], [parameters], [case NAME] or [elements])"),
+     "unknown section '[case]' (expected [machine], [parameters], [case NAME], [elements] or [equations])"),
     ("machine-with-arg", "[machine x]\n", 1, 1, "unknown section '[machine x]' (expected "
-     "[machine], [parameters], [case NAME] or [elements])"),
+     "[machine], [parameters], [case NAME], [elements] or [equations])"),
     ("line-before-section", "\n  x = 1\n", 2, 3, "expected a section header ([machine], "
-     "[parameters], [case NAME] or [elements]) before this line"),
+     "[parameters], [case NAME], [elements] or [equations]) before this line"),
     ("element-twice", "[elements]\nP001 pot in=+1 k=0.1\nP001 pot in=+1 k=0.2\n", 3, 1,
      "element P001 declared twice (first at line 2)"),
     ("unknown-machine-key", "[machine]\n speed = 2\n", 2, 2, "unknown machine setting 'speed' "
@@ -47,7 +47,7 @@ PARSE_ERRORS = [
     ("case-sets-twice", "[parameters]\na = 1\n[case c]\na = 2\na = 3\n", 5, 1,
      "'a' set twice in case 'c'"),
     ("case-sets-unknown", "[case c]\nzz = 2\n", 2, 1,
-     "case 'c' sets 'zz', which is not a parameter, a machine setting or an element id"),
+     "case 'c' sets 'zz', which is not a parameter, a machine setting or a pot id"),
     ("default-case-unknown", "[machine]\ndefault_case = nope\n", 2, 16,
      "default_case 'nope' is not a case of this patch (cases: none)"),
     ("assignment-without-equals", "[parameters]\na 1\n", 2, 1,
@@ -58,8 +58,8 @@ PARSE_ERRORS = [
     ("expression-syntax", "[parameters]\na = 1 +* 2\n", 2, 8,
      "expected an arithmetic expression, could not read '1 +* 2'"),
     ("expression-attribute", "[parameters]\na = ().__class__\n", 2, 5,
-     "only numbers, parameter names, + - * / **, comparisons, 'a if c else b' and simple "
-     "functions are allowed here"),
+     "attribute access ('.__class__') is not allowed: only numbers, parameter names, "
+     "+ - * / **, comparisons, 'a if c else b' and simple functions"),
     ("expression-subscript", "[parameters]\na = 3 * b[0]\n", 2, 9,
      "only numbers, parameter names, + - * / **, comparisons, 'a if c else b' and simple "
      "functions are allowed here"),
@@ -68,8 +68,9 @@ PARSE_ERRORS = [
     ("expression-unknown-function", "[parameters]\na = 2*__import__('os')\n", 2, 7,
      f"unknown function '__import__' (expected one of {FUNCS})"),
     ("expression-keyword", "[parameters]\na = max(1, key=2)\n", 2, 5,
-     "'max' takes plain arguments"),
-    ("expression-no-arguments", "[parameters]\na = max()\n", 2, 5, "'max' takes plain arguments"),
+     "'max' takes 2 to 8 plain arguments, found 1"),
+    ("expression-no-arguments", "[parameters]\na = max()\n", 2, 5,
+     "'max' takes 2 to 8 plain arguments, found 0"),
     ("expression-too-long", "[parameters]\na = " + "1+" * 300 + "1\n", 2, 5,
      "expression longer than 500 characters"),
     ("equation-without-equals", "[equations]\nd(x)/dt\n", 2, 1,
@@ -135,11 +136,9 @@ def test_parse_error(text, line, col, message):
 
 def test_unknown_section():
     assert parse_errors("[foo]\n") == [(1, 1, "unknown section '[foo]' (expected [machine], "
-                                              "[parameters], [case NAME] or [elements])")]
+                                              "[parameters], [case NAME], [elements] or [equations])")]
 
 
-@pytest.mark.xfail(strict=True, reason="patchfile.parse_text: the 'unknown section' and 'before "
-                   "this line' messages list the sections without [equations]")
 def test_section_messages_name_every_section():
     for text in ("[foo]\n", "x = 1\n"):
         assert "[equations]" in parse_errors(text)[0][2]
@@ -152,9 +151,6 @@ def test_call_of_an_attribute_is_refused():
     assert message.endswith(f"(expected one of {FUNCS})")
 
 
-@pytest.mark.xfail(strict=True, reason="expr._check names a call of a non-name ('f(x).g()', "
-                   "'(lambda: 1)()') \"unknown function 'this'\", which reads as if the user "
-                   "wrote 'this'")
 def test_call_of_an_attribute_message_is_clear():
     [(_, _, message)] = parse_errors("[parameters]\na = __import__('os').system('x')\n")
     assert "'this'" not in message
@@ -165,8 +161,7 @@ def test_every_problem_is_reported_at_once():
     assert parse_errors(text) == [
         (2, 5, "expected an arithmetic expression, could not read '1 +'"),
         (3, 5, "expected an arithmetic expression, could not read ')'"),
-        (4, 1, "unknown section '[foo]' (expected [machine], [parameters], [case NAME] or "
-               "[elements])"),
+        (4, 1, "unknown section '[foo]' (expected [machine], [parameters], [case NAME], [elements] or [equations])"),
         (6, 20, "field 'k' given twice"),
     ]
 
@@ -271,8 +266,9 @@ COMPILE_ERRORS = [
      "machine setting 'sample' must be > 0, got -1"),
     ("time-scale-from-parameter", "[parameters]\nB_s = 0\n[machine]\ntime_scale = B_s\n", 4, 14,
      "machine setting 'time_scale' must be > 0, got 0"),
-    ("gains-list", "[machine]\ngains = max(1\n", 2, 12,
-     "expected an arithmetic expression, could not read 'max(1'"),
+    ("gains-list", "[machine]\ngains = max(1\n", 2, 9,
+     "machine setting 'gains': expected numbers separated by commas (expected an arithmetic "
+     "expression, could not read 'max(1')"),
 ]
 
 
@@ -300,9 +296,6 @@ def test_case_value_error_names_the_case(diagnostics_of):
     ]
 
 
-@pytest.mark.xfail(strict=True, reason="compile._Compiler.ev evaluates with the parameters that "
-                   "evaluated, so a pot using a parameter that has an error gets a second, "
-                   "misleading error \"unknown name 'a' (expected a parameter)\"")
 def test_error_in_a_parameter_is_not_reported_again_as_unknown(diagnostics_of):
     text = "[parameters]\na = 1/0\n[elements]\nP001 pot in=+1 k=a\nA001 sum in=P001\n"
     assert diagnostics_of(text) == [(2, 5, "parameter 'a': division by zero in '1/0'")]
@@ -315,23 +308,16 @@ def test_unused_output_is_a_warning(diagnostics_of):
         (3, 1, "output of A001 is not used (not an input anywhere and no label)")]
 
 
-@pytest.mark.xfail(strict=True, reason="patchfile._check_case_names accepts any element id in a "
-                   "[case]; resolve.resolve then files it as a pot setting and compile ignores it "
-                   "for a non-pot, so 'A001 = 0.5' is silently dropped (--set A001=0.5 is "
-                   "refused)")
 def test_case_cannot_set_an_element_that_is_not_a_pot(diagnostics_of):
     text = "[case c]\nA001 = 0.5\n[elements]\nA001 sum in=+1 label=[y/1]\n"
     assert diagnostics_of(text, case="c") != []
 
 
-@pytest.mark.xfail(strict=True, reason="compile._Compiler.build runs _surfaces after an unknown "
-                   "source left el.ins empty; stamps.surfaces indexes el.ins[0] for abs and dz: "
-                   "IndexError, a traceback from 'eai680 check'")
-@pytest.mark.parametrize("line", ["A002 abs in=A099", "A002 dz in=A099 width=0.1"])
-def test_unknown_source_of_abs_or_dead_zone(diagnostics_of, line):
+@pytest.mark.parametrize("line, col", [("A002 abs in=A099", 13), ("A002 dz in=A099 width=0.1", 12)])
+def test_unknown_source_of_abs_or_dead_zone(diagnostics_of, line, col):
     assert diagnostics_of(f"[elements]\n{line} label=[y/1]\n") == [
-        (2, 13, "A002 input: unknown element 'A099' (expected an id declared in [elements], "
-                "or +1 / -1)")]
+        (2, col, "A002 input: unknown element 'A099' (expected an id declared in [elements], "
+                 "or +1 / -1)")]
 
 
 def test_patch_format_doc_lists_every_kind_and_machine_setting():

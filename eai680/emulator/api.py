@@ -32,7 +32,8 @@ def compile_patch(patch, case: str | None = None, set: dict | list | None = None
     items = list(set.items()) if isinstance(set, dict) else list(set or [])
     overrides = parse_overrides(items)
     if until is not None:
-        if not until > 0:
+        import math
+        if not (until > 0 and math.isfinite(until)):
             raise UsageError(f"--until {until}: expected a positive number of problem seconds")
         overrides["until"] = parse_overrides([("until", repr(float(until)))])["until"]
     return _compile(patch, case, overrides)

@@ -114,6 +114,8 @@ class _Compiler:
         f = decl.fields.get(name)
         if f is None:
             return default
+        if f.expr.names & self.values.bad_params:
+            return default  # the parameter's own error is reported already
         try:
             return f.expr.evaluate(self.values.params)
         except ExprError as exc:
@@ -234,7 +236,10 @@ class _Compiler:
                 el.p["ic_sign"] = sign
         fb = f.get("fb")
         if fb is not None:
-            if fb.is_reference or fb.src not in self.decls:
+            if fb.is_reference:
+                self.err(d.loc.line, fb.col, f"{el.id} fb: a reference ({fb.src}) cannot be a "
+                         "feedback element (expected the id of a pot or multiplier)")
+            elif fb.src not in self.decls:
                 self.err(d.loc.line, fb.col, f"{el.id} fb: unknown element '{fb.src}' "
                          "(expected the id of the pot or multiplier in the feedback path)")
             else:
@@ -267,10 +272,14 @@ class _Compiler:
             if res > 0:
                 kval = round(kval / res) * res
             p["k"] = kval
-            if not (0.0 <= kval <= 1.0):
+            if kval > 1.0:
                 self.err(d.loc.line, where, f"pot {d.id} setting {kval:.6g} is outside 0..1"
                          f"{why}{self.case_tag}: divide the grouping by 10 and use a gain-10 "
                          "input")
+            elif kval < 0.0:
+                self.err(d.loc.line, where, f"pot {d.id} setting {kval:.6g} is outside 0..1"
+                         f"{why}{self.case_tag}: a pot cannot change sign; feed it from the "
+                         "opposite reference or through an inverter")
             elif 0.0 < kval < POT_POOR_ACCURACY:
                 self.err(d.loc.line, where, f"pot {d.id} setting {kval:.6g} is below "
                          f"{POT_POOR_ACCURACY} (poor accuracy){why}{self.case_tag}", "warning")
@@ -376,6 +385,10 @@ class _Compiler:
             if lab is None:
                 continue
             el.label = lab
+            if lab.name is not None and lab.name in self.decls:
+                self.err(el.decl.loc.line, lab.col, f"{el.id} label {lab.text}: '{lab.name}' is "
+                         "also an element id; a trace column would be ambiguous")
+                continue
             if lab.scale is not None:
                 try:
                     el.label_scale = lab.scale.evaluate(self.values.params)
@@ -464,6 +477,8 @@ class _Compiler:
         n_sig = len(self.sig)
         clip = self.values.machine["clip"]
         for el in els.values():
+            if el.kind.keyword in ("abs", "dz") and not el.ins:
+                continue  # its input is unknown: already reported
             for name, row, o0, o1 in surfaces(el, n_sig):
                 el.surf[name] = len(surfs)
                 surfs.append(Surface(el.id, name, row, o0, o1))
@@ -494,6 +509,10 @@ class _Compiler:
     def _initial_state(self, model):
         from .circuit import Circuit  # numeric evaluation; compile-time use only here
 
+        with np.errstate(all="ignore"):   # a zero divisor is reported below, not warned
+            self._initial_state_quiet(model, Circuit)
+
+    def _initial_state_quiet(self, model, Circuit):
         circ = Circuit(model)
         x = np.zeros(len(model.integrators))
         for _ in range(3):
@@ -511,7 +530,10 @@ class _Compiler:
                     self.err(el.decl.loc.line, el.decl.field_cols["ic"], f"{el.id} ic: its IC input "
                              "depends on integrator outputs, so the IC is not defined")
         model.x0 = x
+        lenient_sqrt = self.values.machine["sqrt_negative"] == 1
         for fault in circ.domain_faults(y2):
+            if lenient_sqrt and "square-root" in fault[1]:
+                continue
             el = model.elements[fault[0]]
             self.err(el.decl.loc.line, el.decl.loc.col, f"{fault[0]}: {fault[1]} at IC (the real "
                      f"circuit latches up){self.case_tag}")

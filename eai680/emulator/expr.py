@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import ast
 import math
+import warnings
 from dataclasses import dataclass, field
 
 MAX_EXPR_CHARS = 500  # longer than any real pot grouping; bounds parse cost on junk
@@ -24,6 +25,9 @@ FUNCTIONS = {
     "degrees": math.degrees, "min": min, "max": max, "sgn": _sgn,
 }
 CONSTANTS = {"pi": math.pi}
+#: how many arguments each function takes: (fewest, most)
+ARITY = {name: (1, 1) for name in FUNCTIONS}
+ARITY.update({"min": (2, 8), "max": (2, 8)})
 
 _BINOPS = {ast.Add: lambda a, b: a + b, ast.Sub: lambda a, b: a - b,
            ast.Mult: lambda a, b: a * b, ast.Div: lambda a, b: a / b,
@@ -56,8 +60,15 @@ class Expr:
             raise
         except ZeroDivisionError:
             raise ExprError(f"division by zero in '{self.text}'") from None
-        except (OverflowError, ValueError) as exc:
+        except OverflowError:
+            raise ExprError(f"'{self.text}' is too large to evaluate") from None
+        except ValueError as exc:
             raise ExprError(f"'{self.text}' cannot be evaluated: {exc}") from None
+        except TypeError:
+            raise ExprError(f"'{self.text}' cannot be evaluated to a real number") from None
+        if isinstance(v, complex):
+            raise ExprError(f"'{self.text}' is not a real number (a negative number to a "
+                            "fractional power?)")
         v = float(v)
         if not math.isfinite(v):
             raise ExprError(f"'{self.text}' is not a finite number")
@@ -77,7 +88,9 @@ def parse_expr(text: str) -> Expr:
     if len(src) > MAX_EXPR_CHARS:
         raise ExprError(f"expression longer than {MAX_EXPR_CHARS} characters", lead)
     try:
-        tree = ast.parse(src, mode="eval").body
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # e.g. SyntaxWarning for '1if'; we judge it ourselves
+            tree = ast.parse(src, mode="eval").body
     except SyntaxError as exc:
         col = (exc.offset or 1) - 1
         raise ExprError(f"expected an arithmetic expression, could not read '{src}'",
@@ -116,15 +129,27 @@ def _check(node, names: set, lead: int) -> None:
             _check(part, names, lead)
         return
     if isinstance(node, ast.Call):
-        if not isinstance(node.func, ast.Name) or node.func.id not in FUNCTIONS:
-            fname = node.func.id if isinstance(node.func, ast.Name) else "this"
-            raise ExprError(f"unknown function '{fname}' (expected one of "
+        if not isinstance(node.func, ast.Name):
+            raise ExprError("only plain function calls such as sqrt(x) are allowed (expected "
+                            f"one of {', '.join(sorted(FUNCTIONS))})", col)
+        if node.func.id not in FUNCTIONS:
+            raise ExprError(f"unknown function '{node.func.id}' (expected one of "
                             f"{', '.join(sorted(FUNCTIONS))})", col)
-        if node.keywords or not node.args:
-            raise ExprError(f"'{node.func.id}' takes plain arguments", col)
+        for a in node.args:
+            if isinstance(a, ast.Starred):
+                _check(a, names, lead)   # refused below, at its own column
+        lo, hi = ARITY[node.func.id]
+        if node.keywords or not lo <= len(node.args) <= hi:
+            want = f"{lo}" if lo == hi else f"{lo} to {hi}"
+            raise ExprError(f"'{node.func.id}' takes {want} plain argument"
+                            f"{'s' if hi > 1 else ''}, found {len(node.args)}", col)
         for a in node.args:
             _check(a, names, lead)
         return
+    if isinstance(node, ast.Attribute):
+        raise ExprError(f"attribute access ('.{node.attr}') is not allowed: only numbers, "
+                        "parameter names, + - * / **, comparisons, 'a if c else b' and simple "
+                        "functions", col)
     raise ExprError("only numbers, parameter names, + - * / **, comparisons, "
                     "'a if c else b' and simple functions are allowed here", col)
 

@@ -236,12 +236,12 @@ def parse_text(text: str, path: str = "<patch>") -> Patch:
                 section = "case"
             else:
                 err(n, col0, f"unknown section '{stripped}' (expected [machine], "
-                             f"[parameters], [case NAME] or [elements])")
+                             f"[parameters], [case NAME], [elements] or [equations])")
                 section = None
             continue
         if section is None:
-            err(n, col0, "expected a section header ([machine], [parameters], [case NAME] "
-                         "or [elements]) before this line")
+            err(n, col0, "expected a section header ([machine], [parameters], [case NAME], "
+                         "[elements] or [equations]) before this line")
             continue
         if section == "elements":
             el = _parse_element(body, n, path, comment, err)
@@ -288,12 +288,15 @@ def parse_text(text: str, path: str = "<patch>") -> Patch:
 
 def _check_case_names(patch: Patch, err) -> None:
     params = {a.name for a in patch.parameters}
-    pots = {e.id for e in patch.elements}
+    pots = {e.id for e in patch.elements if e.kind == "pot"}
     for case in patch.cases.values():
         for a in case.assignments:
             if a.name not in params and a.name not in MACHINE_KEYS and a.name not in pots:
                 err(a.loc.line, a.loc.col, f"case '{case.name}' sets '{a.name}', which is not a "
-                                           "parameter, a machine setting or an element id")
+                                           "parameter, a machine setting or a pot id")
+            elif a.name in ("default_case", "gains"):
+                err(a.loc.line, a.loc.col, f"case '{case.name}' cannot set '{a.name}' (it "
+                                           "belongs in [machine])")
     dc = patch.machine_setting("default_case")
     if dc is not None and dc.text not in patch.cases:
         err(dc.loc.line, dc.value_col, f"default_case '{dc.text}' is not a case of this patch "
@@ -313,6 +316,8 @@ def _parse_assignment(body, n, path, comment, err, allow_name=True):
     vcol = len(body) - len(rhs) + 1
     lead = len(rhs) - len(rhs.lstrip())
     if name == "default_case":
+        return Assignment(name, None, rhs.strip(), Loc(path, n, col), vcol + lead, comment)
+    if name == "gains":  # a list of numbers, checked when the case is resolved
         return Assignment(name, None, rhs.strip(), Loc(path, n, col), vcol + lead, comment)
     try:
         expr = parse_expr(rhs)

@@ -79,7 +79,8 @@ def summary(run) -> str:
                  f"{st['rhs_evaluations']} circuit evaluations")
     for name in run.labels:
         v = run.trace(name)
-        lines.append(f"  {name:>10s}: final {v[-1]: .6g}   min {v.min(): .6g}   max {v.max(): .6g}")
+        lines.append(f"  {name:>10s}: final {v[-1] + 0.0: .6g}   min {v.min() + 0.0: .6g}   "
+                     f"max {v.max() + 0.0: .6g}")
     if run.halted:
         lines.append(f"HALTED to HOLD at the first overload: {run.halted[0]} at T={run.halted[1]:.6g} s")
     if run.overloads:

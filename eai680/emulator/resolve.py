@@ -31,6 +31,18 @@ MACHINE_DEFAULTS = {
     "hysteresis": 0.0,        # MU, default for comparators without hyst=
 }
 DEFAULT_GAINS = (1.0, 10.0)
+MAX_TRACE_ROWS = 5e6  # rows of a trace a run may hold (~ until / sample)
+#: (setting, test, what is expected): checked for every case
+RANGES = [
+    ("time_scale", lambda v: v > 0, "> 0"), ("until", lambda v: v > 0, "> 0"),
+    ("sample", lambda v: v > 0, "> 0"), ("overload", lambda v: v > 0, "> 0"),
+    ("clip", lambda v: v >= 0, ">= 0 (0 = off)"), ("rtol", lambda v: 0 < v < 1, "between 0 and 1"),
+    ("atol", lambda v: v > 0, "> 0"), ("max_step", lambda v: v >= 0, ">= 0 (0 = no limit)"),
+    ("pot_resolution", lambda v: 0 <= v < 1, ">= 0 and < 1 (0 = exact)"),
+    ("inputs_per_gain", lambda v: v >= 1 and v == int(v), "a whole number >= 1"),
+    ("hysteresis", lambda v: v >= 0, ">= 0"), ("reference_volts", lambda v: v > 0, "> 0"),
+    ("halt", lambda v: v in (0, 1), "0 or 1"), ("sqrt_negative", lambda v: v in (0, 1), "0 or 1"),
+]
 
 
 @dataclass
@@ -42,6 +54,7 @@ class Values:
     machine: dict
     gains: tuple
     set_pots: dict = field(default_factory=dict)   # pot id -> setting forced by case/--set
+    bad_params: frozenset = frozenset()              # parameters whose own error is reported
     set_pot_src: dict = field(default_factory=dict)  # pot id -> "case" | "--set"
 
 
@@ -58,6 +71,10 @@ def parse_overrides(items) -> dict:
         name = name.strip()
         if not NAME_RE.match(name):
             raise UsageError(f"--set {name}: expected a parameter or pot name")
+        if name == "default_case":
+            raise UsageError("--set default_case: choose the case with --case NAME")
+        if name == "gains":
+            raise UsageError("--set gains: the input gains are a [machine] setting of the patch")
         if isinstance(text, (int, float)):
             text = repr(float(text))
         try:
@@ -142,19 +159,28 @@ def resolve(patch: Patch, case: str | None = None, overrides: dict | None = None
     if g is not None:
         try:
             gains = tuple(float(parse_expr(t).evaluate(values)) for t in g.text.split(","))
+            if any(not x > 0 for x in gains):
+                raise ExprError("a gain must be > 0")
         except ExprError as exc:
             report(g.loc.line, g.value_col, f"machine setting 'gains': expected numbers "
                                              f"separated by commas ({exc})")
-    for key in ("time_scale", "until", "sample"):
-        if machine[key] <= 0:
+    for key, ok, want in RANGES:
+        if not ok(machine[key]):
             line, col, tag = mwhere.get(key, (None, None, ""))
             if line is None and key not in mexprs:
                 line, col = 1, 1
-            report(line, col, f"machine setting '{key}' must be > 0, got {machine[key]:g}{tag}")
+            report(line, col, f"machine setting '{key}' must be {want}, got "
+                              f"{machine[key]:g}{tag}")
+    if machine["sample"] > 0 and machine["until"] > 0 and \
+            machine["until"] / machine["sample"] > MAX_TRACE_ROWS:
+        line, col, tag = mwhere.get("sample", mwhere.get("until", (None, None, "")))
+        report(line, col, f"until/sample asks for {machine['until'] / machine['sample']:.3g} "
+                          f"trace rows, more than {MAX_TRACE_ROWS:g}: make sample larger{tag}")
     pot_values = {}
     for pid, (ex, line, col, tag) in set_pots.items():
         try:
             pot_values[pid] = ex.evaluate(values)
         except ExprError as exc:
             report(line, col, f"pot {pid}: {exc}{tag}")
-    return Values(case, values, machine, gains, pot_values, set_src), diags
+    return Values(case, values, machine, gains, set_pots=pot_values, set_pot_src=set_src,
+                  bad_params=frozenset(errors)), diags

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import RunFault
-from .circuit import Circuit
+from .circuit import DOMAIN_TOL, Circuit
 
 # Dormand-Prince 5(4) tableau (Dormand & Prince 1980), with its 4th-order dense output.
 _C = np.array([0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0])
@@ -122,213 +122,323 @@ def _locate(fun, bit_old, h=None):
     return b
 
 
-def simulate(model, until_T=None) -> RunResult:
-    """Run a compiled model from its IC to until_T (computer seconds)."""
-    m = model.values.machine
-    circ = Circuit(model)
-    T_end = model.until_T if until_T is None else until_T
-    rtol, atol = m["rtol"], m["atol"]
-    max_step = m["max_step"] if m["max_step"] > 0 else T_end
-    thr = m["overload"]
-    halt = m["halt"] > 0
-    check_domain = m["sqrt_negative"] == 0
-    ts = model.time_scale
-    amps = model.amplifiers
-    names = model.signals
+GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0  # golden-section search for a peak inside a step
+PEAK_ITERATIONS = 40   # brackets the peak's time to 0.618**40 ~ 4e-9 of the step
+MAX_STEP_SAMPLES = 10  # default largest step: this many sample intervals (machine max_step = 0)
+MAX_ROWS = 5_000_000   # trace rows a run may hold (until / sample); more is refused at compile
 
-    x = model.x0.astype(float).copy()
-    T = 0.0
-    bits = circ.consistent_bits(x)
-    circ.set_bits(bits)
-    f0, y0, aux0, rd0 = circ.deriv(x)
-    nfev = 1
 
-    n_samp = int(np.floor(T_end / model.sample_T + 1e-9)) + 1
-    T_s = np.arange(n_samp) * model.sample_T
-    Y = np.full((n_samp, model.n_sig), np.nan)
-    Y[0] = y0
-    k_next = 1
-    peaks = np.abs(y0)
-    over = np.abs(y0[amps]) > thr
-    first_T = np.where(over, 0.0, np.nan)
-    time_over = np.zeros(len(amps))
-    over_since = np.where(over, 0.0, np.nan)
-    events = []
-    halted = None
-    stats = {"steps": 0, "rejected": 0, "events": 0}
+def _mismatch(bits, g):
+    """Surfaces whose value disagrees with the latched bit (zero agrees with either)."""
+    return np.where(bits, g < 0, g > 0)
 
-    def fault_check(Tn, y):
+
+class _Stepper:
+    """One run: the integration loop of ``simulate`` and its bookkeeping."""
+
+    def __init__(self, model, T_end):
+        m = model.values.machine
+        self.model, self.m = model, m
+        self.circ = circ = Circuit(model)
+        self.T_end = T_end
+        self.rtol, self.atol = m["rtol"], m["atol"]
+        self.max_step = m["max_step"] if m["max_step"] > 0 else MAX_STEP_SAMPLES * model.sample_T
+        self.thr = m["overload"]
+        self.halt = m["halt"] > 0
+        self.check_sqrt = m["sqrt_negative"] == 0
+        self.ts = model.time_scale
+        self.amps = model.amplifiers
+        self.names = model.signals
+        self.x = model.x0.astype(float).copy()
+        self.T = 0.0
+        self.bits = circ.consistent_bits(self.x)
+        circ.set_bits(self.bits)
+        self.f0, y0, _, _ = circ.deriv(self.x)
+        self.y_prev = y0
+        self.nfev = 1
+        n_samp = int(np.floor(T_end / model.sample_T + 1e-9)) + 1
+        T_s = np.arange(n_samp) * model.sample_T
+        if T_end - T_s[-1] > 1e-9 * model.sample_T:
+            T_s = np.append(T_s, T_end)          # the last row is at the end of the run
+        self.T_s = T_s
+        self.Y = np.full((len(T_s), model.n_sig), np.nan)
+        self.Y[0] = y0
+        self.k_next = 1
+        self.peaks = np.abs(y0)
+        self.over = np.abs(y0[self.amps]) > self.thr
+        self.first_T = np.where(self.over, 0.0, np.nan)
+        self.time_over = np.zeros(len(self.amps))
+        self.over_since = np.where(self.over, 0.0, np.nan)
+        self.events = []
+        self.halted = None
+        self.stats = {"steps": 0, "rejected": 0, "events": 0}
+        self._fault(0.0, y0)
+        if self.halt and self.over.any():
+            self.halted = (self.names[self.amps[int(np.argmax(self.over))]], 0.0)
+
+    # ------------------------------------------------------------- faults
+    def _violation(self, y):
+        """> 0 where a square-root input is below zero or a divisor is not below zero."""
+        worst = -np.inf
+        for _, _, nlg in self.circ.groups:
+            for key, g in nlg:
+                if key == "sqrt" and self.check_sqrt:
+                    worst = max(worst, float(np.max(-g["c"] * (g["W"] @ y))) - DOMAIN_TOL)
+                elif key == "div":
+                    worst = max(worst, float(np.max(y[g["vi"]])))
+        return worst
+
+    def _fault(self, Tn, y):
         bad = ~np.isfinite(y)
         if bad.any():
             j = int(np.argmax(bad))
-            raise RunFault(names[j], Tn, Tn / ts, "output is not a finite number")
-        if check_domain:
-            faults = circ.domain_faults(y)
-            if faults:
-                raise RunFault(faults[0][0], Tn, Tn / ts, faults[0][1] +
-                               "; the real circuit latches up (machine setting sqrt_negative=1 "
-                               "outputs 0 instead)")
+            raise RunFault(self.names[j], Tn, Tn / self.ts, "output is not a finite number")
+        faults = [f for f in self.circ.domain_faults(y)
+                  if self.check_sqrt or "square-root" not in f[1]]
+        if faults:
+            hint = ("; the real circuit latches up (machine setting sqrt_negative=1 makes a "
+                    "square root of a negative input output 0)" if "square-root" in faults[0][1]
+                    else "; the real circuit latches up")
+            raise RunFault(faults[0][0], Tn, Tn / self.ts, faults[0][1] + hint)
 
-    if halt and over.any():
-        halted = (names[amps[int(np.argmax(over))]], 0.0)
-        T_end = 0.0
+    def _check_domain(self, x, h, K, thetas, ys):
+        """Locate the first instant a square-root or division form leaves its domain."""
+        prev = 0.0
+        for th, y in zip(thetas, ys):
+            if self._violation(y) > 0:
+                def fun(u, a=prev, b=th):
+                    return self._violation(self.circ.signals(_dense(x, h, K, a + u * (b - a)))[0])
+                u = _locate(fun, False)
+                tc = prev + u * (th - prev)
+                yc = self.circ.signals(_dense(x, h, K, tc))[0]
+                self._fault(self.T + tc * h, yc)
+                self._fault(self.T + th * h, y)   # (rounding: report at the point itself)
+            prev = th
 
-    # initial step: a fraction of the sample interval, refined by the controller
-    h = min(max_step, model.sample_T, T_end) if T_end > 0 else 0.0
-    if len(x):
-        scale = atol + rtol * np.abs(x)
-        d1 = np.sqrt(np.mean((f0 / scale) ** 2))
-        if d1 > 0:
-            h = min(h, 0.01 / d1)
-    h = max(h, 1e-12 * max(T_end, 1.0))
+    # ------------------------------------------------------------ overloads
+    def _overloads(self, x, h, K, thetas, ys):
+        """Track threshold crossings over the sub-intervals; return the halt theta or None."""
+        amps, thr = self.amps, self.thr
+        prev_t = 0.0
+        for th, y in zip(thetas, ys):
+            now = np.abs(y[amps]) > thr
+            halt_at = None
+            for j in np.flatnonzero(now != self.over):
+                sj = amps[j]
 
-    while T < T_end * (1 - 1e-15) and halted is None:
-        if stats["steps"] + stats["rejected"] > MAX_STEPS:
-            raise RunFault("solver", T, T / ts, f"more than {MAX_STEPS} steps; is the circuit "
-                           "unstable or the tolerance too tight?")
-        h = min(h, max_step, T_end - T)
-        K = np.empty((7, len(x)))
-        K[0] = f0
-        for i in range(1, 6):
-            xi = x + h * (np.dot(_A[i], K[:i]) if len(x) else 0.0)
-            K[i] = circ.deriv(xi)[0]
-        x1 = x + h * (_B[:6] @ K[:6]) if len(x) else x.copy()
-        f1, y1, aux1, rd1 = circ.deriv(x1)
-        K[6] = f1
-        nfev += 6
-        if len(x):
-            err_vec = h * (_E @ K)
-            scale = atol + rtol * np.maximum(np.abs(x), np.abs(x1))
-            err = np.sqrt(np.mean((err_vec / scale) ** 2))
-        else:
-            err = 0.0
-        if not np.isfinite(err) or err > 1.0:
-            stats["rejected"] += 1
-            fac = SHRINK_MIN if not np.isfinite(err) else max(SHRINK_MIN, SAFETY * err ** -ORDER_EXP)
-            h *= fac
-            if h < 1e-14 * max(1.0, T):
-                j = int(np.argmax(~np.isfinite(y1))) if not np.all(np.isfinite(y1)) else 0
-                raise RunFault(names[j] if j else "solver", T, T / ts,
-                               "step size underflow: the circuit cannot be integrated here")
-            continue
-        stats["steps"] += 1
-        h_next = h * (GROW_MAX if err == 0 else min(GROW_MAX, max(SHRINK_MIN, SAFETY * err ** -ORDER_EXP)))
+                def fun(u, a=prev_t, b=th, sj=sj):
+                    return abs(self.circ.signals(_dense(x, h, K, a + u * (b - a)))[0][sj]) - thr
 
-        # ---- switching surfaces
-        theta_end = 1.0
-        crossed = []
-        if len(bits):
-            g1 = circ.surface_values(y1, aux1, rd1)
-            cr = np.where(bits, g1 < 0, g1 > 0)
-            if cr.any():
-                x_0, h_0, K_0 = x, h, K
+                tc = prev_t + _locate(fun, bool(self.over[j])) * (th - prev_t)
+                Tc = self.T + tc * h
+                if now[j]:
+                    self.over_since[j] = Tc
+                    if np.isnan(self.first_T[j]):
+                        self.first_T[j] = Tc
+                    if self.halt and (halt_at is None or tc < halt_at[0]):
+                        halt_at = (tc, self.names[sj])
+                else:
+                    self.time_over[j] += Tc - self.over_since[j]
+                    self.over_since[j] = np.nan
+            if halt_at is not None:
+                yh = self.circ.signals(_dense(x, h, K, halt_at[0]))[0]
+                self.peaks = np.maximum(self.peaks, np.abs(yh))
+                self.halted = (halt_at[1], self.T + halt_at[0] * h)
+                return halt_at[0]
+            self.over = now
+            self.peaks = np.maximum(self.peaks, np.abs(y))
+            prev_t = th
+        return None
 
-                def g_at(theta, j):
-                    xs = _dense(x_0, h_0, K_0, theta)
-                    _, ys, auxs, rds = circ.deriv(xs)
-                    return circ.surface_values(ys, auxs, rds)[j]
-
-                for j in np.flatnonzero(cr):
-                    th = _locate(lambda t_, j=j: g_at(t_, j), bool(bits[j]), h)
-                    theta_end = min(theta_end, th)
-                crossed = True
-        T1 = T + theta_end * h
-        if theta_end < 1.0:
-            x1 = _dense(x, h, K, theta_end)
-            f1, y1, aux1, rd1 = circ.deriv(x1)
-        fault_check(T1, y1)
-
-        # ---- samples in (T, T1]
-        while k_next < n_samp and T_s[k_next] <= T1 * (1 + 1e-14):
-            th = (T_s[k_next] - T) / h
-            if abs(T_s[k_next] - T1) <= 1e-14 * max(1.0, T1):
-                Y[k_next] = y1
-            else:
-                Y[k_next] = circ.signals(_dense(x, h, K, th))[0]
-            peaks = np.maximum(peaks, np.abs(Y[k_next]))
-            k_next += 1
-        peaks = np.maximum(peaks, np.abs(y1))
-
-        # ---- overload check at the step end, crossings located on the interpolant
-        now = np.abs(y1[amps]) > thr
-        changed = np.flatnonzero(now != over)
-        for j in changed:
+    def _refine_peaks(self, x, h, K, theta_end, ym, y1):
+        """Locate the maximum of an overloaded amplifier that peaks inside this step."""
+        amps = self.amps
+        a, b, c = np.abs(self.y_prev[amps]), np.abs(ym[amps]), np.abs(y1[amps])
+        for j in np.flatnonzero((b > a) & (b >= c) & (b > self.thr)):
             sj = amps[j]
-            x_0, h_0, K_0, span = x, h, K, theta_end
 
-            def a_at(theta, sj=sj):
-                return abs(circ.signals(_dense(x_0, h_0, K_0, theta * span))[0][sj]) - thr
+            def f(t, sj=sj):
+                return abs(self.circ.signals(_dense(x, h, K, t))[0][sj])
 
-            th = _locate(a_at, bool(over[j]), h) * span
-            Tc = T + th * h
-            if now[j]:
-                over_since[j] = Tc
-                if np.isnan(first_T[j]):
-                    first_T[j] = Tc
-                if halt and halted is None:
-                    halted = (names[sj], Tc)
+            lo, hi = 0.0, theta_end
+            g = GOLDEN
+            u, v = hi - g * (hi - lo), lo + g * (hi - lo)
+            fu, fv = f(u), f(v)
+            for _ in range(PEAK_ITERATIONS):
+                if fu < fv:
+                    lo, u, fu = u, v, fv
+                    v = lo + g * (hi - lo)
+                    fv = f(v)
+                else:
+                    hi, v, fv = v, u, fu
+                    u = hi - g * (hi - lo)
+                    fu = f(u)
+            self.peaks[sj] = max(self.peaks[sj], fu, fv)
+
+    # -------------------------------------------------------------- samples
+    def _samples(self, x, h, K, T1, y1):
+        T_s = self.T_s
+        while self.k_next < len(T_s) and T_s[self.k_next] <= T1 * (1 + 1e-14) + 1e-300:
+            if abs(T_s[self.k_next] - T1) <= 1e-14 * max(1.0, T1):
+                row = y1
             else:
-                time_over[j] += Tc - over_since[j]
-                over_since[j] = np.nan
-        over = now
-        if halted is not None:
-            Tc = halted[1]
-            xh = _dense(x, h, K, (Tc - T) / h)
-            yh = circ.signals(xh)[0]
-            T, x = Tc, xh
-            keep = T_s <= Tc
-            Y = Y[keep]
-            T_s = T_s[keep]
-            if not len(T_s) or T_s[-1] < Tc:
-                T_s = np.append(T_s, Tc)
-                Y = np.vstack([Y, yh])
-            break
+                row = self.circ.signals(_dense(x, h, K, (T_s[self.k_next] - self.T) / h))[0]
+            self.Y[self.k_next] = row
+            self.peaks = np.maximum(self.peaks, np.abs(row))
+            self.k_next += 1
 
-        T, x, f0 = T1, x1, f1
-        # ---- regime changes at the located event
-        if crossed:
-            stats["events"] += 1
-            for _ in range(MAX_EVENT_CASCADE):
-                _, ye, auxe, rde = circ.deriv(x)
-                g = circ.surface_values(ye, auxe, rde)
-                flip = np.where(bits, g < 0, g > 0)
-                if not flip.any():
-                    break
-                was_reset = circ.resetting()
-                for j in np.flatnonzero(flip):
-                    s = model.surfaces[j]
-                    events.append((T, s.owner, s.name, not bool(bits[j])))
-                bits = bits ^ flip
-                circ.set_bits(bits)
-                newly = circ.resetting() & ~was_reset
-                if newly.any():
-                    _, ye, _, _ = circ.deriv(x)
-                    for i in np.flatnonzero(newly):
-                        el = model.integrators[i]
-                        if el.p.get("ic_sig") is not None:
-                            x[i] = -el.p["ic_sign"] * ye[el.p["ic_sig"]]
-                        else:
-                            x[i] = -el.p.get("ic_const", 0.0)
+    # --------------------------------------------------------------- events
+    def _flip(self):
+        """Flip every bit its surface disagrees with at the current instant, repeatedly."""
+        circ, model = self.circ, self.model
+        for _ in range(MAX_EVENT_CASCADE):
+            _, ye, auxe, rde = circ.deriv(self.x)
+            flip = _mismatch(self.bits, circ.surface_values(ye, auxe, rde))
+            if not flip.any():
+                return
+            was_reset = circ.resetting()
+            for j in np.flatnonzero(flip):
+                s = model.surfaces[j]
+                self.events.append((self.T, s.owner, s.name, not bool(self.bits[j])))
+            self.bits = self.bits ^ flip
+            circ.set_bits(self.bits)
+            newly = circ.resetting() & ~was_reset
+            if newly.any():
+                ye = circ.deriv(self.x)[1]
+                for i in np.flatnonzero(newly):
+                    el = model.integrators[i]
+                    if el.p.get("ic_sig") is not None:
+                        self.x[i] = -el.p["ic_sign"] * ye[el.p["ic_sig"]]
+                    else:
+                        self.x[i] = -el.p.get("ic_const", 0.0)
+        raise RunFault(model.surfaces[int(np.argmax(flip))].owner, self.T, self.T / self.ts,
+                       "switching chatters: the surfaces keep flipping at one instant")
+
+    def _locate_surfaces(self, x, h, K, y_mid, aux_mid, rd_mid, y1, aux1, rd1):
+        """Earliest theta at which a surface disagrees with its bit, or None."""
+        circ, bits = self.circ, self.bits
+        if not len(bits):
+            return None
+        cr = _mismatch(bits, circ.surface_values(y_mid, aux_mid, rd_mid))
+        window = (0.0, 0.5)
+        if not cr.any():
+            cr = _mismatch(bits, circ.surface_values(y1, aux1, rd1))
+            window = (0.5, 1.0)
+            if not cr.any():
+                return None
+        a, b = window
+        best = b
+        for j in np.flatnonzero(cr):
+            def g_at(u, j=j):
+                _, ys, auxs, rds = circ.deriv(_dense(x, h, K, a + u * (b - a)))
+                return circ.surface_values(ys, auxs, rds)[j]
+            best = min(best, a + _locate(g_at, bool(bits[j])) * (b - a))
+        return best
+
+    # ----------------------------------------------------------------- loop
+    def run(self) -> RunResult:
+        circ, ts, names = self.circ, self.ts, self.names
+        T_end = 0.0 if self.halted else self.T_end
+        h = min(self.max_step, self.model.sample_T, T_end) if T_end > 0 else 0.0
+        if len(self.x):
+            d1 = np.sqrt(np.mean((self.f0 / (self.atol + self.rtol * np.abs(self.x))) ** 2))
+            if d1 > 0:
+                h = min(h, 0.01 / d1)
+        h = max(h, 1e-12 * max(T_end, 1.0))
+        n = len(self.x)
+        while self.T < T_end * (1 - 1e-15) and self.halted is None:
+            x, T = self.x, self.T
+            if self.stats["steps"] + self.stats["rejected"] > MAX_STEPS:
+                raise RunFault("solver", T, T / ts, f"more than {MAX_STEPS} steps; is the circuit "
+                               "unstable or the tolerance too tight?")
+            h = min(h, self.max_step, T_end - T)
+            K = np.empty((7, n))
+            K[0] = self.f0
+            for i in range(1, 6):
+                K[i] = circ.deriv(x + h * (np.dot(_A[i], K[:i]) if n else 0.0))[0]
+            x1 = x + h * (_B[:6] @ K[:6]) if n else x.copy()
+            f1, y1, aux1, rd1 = circ.deriv(x1)
+            K[6] = f1
+            self.nfev += 6
+            if n:
+                scale = self.atol + self.rtol * np.maximum(np.abs(x), np.abs(x1))
+                err = np.sqrt(np.mean((h * (_E @ K) / scale) ** 2))
             else:
-                raise RunFault(model.surfaces[int(np.argmax(flip))].owner, T, T / ts,
-                               "switching chatters: the surfaces keep flipping at one instant")
-            f0, y0, _, _ = circ.deriv(x)
-            h_next = max(h_next, h)
-        h = h_next
+                err = 0.0
+            if not np.isfinite(err) or err > 1.0:
+                self.stats["rejected"] += 1
+                h *= SHRINK_MIN if not np.isfinite(err) else max(SHRINK_MIN, SAFETY * err ** -ORDER_EXP)
+                if h < 1e-14 * max(1.0, T):
+                    bad = ~np.isfinite(y1)
+                    who = names[int(np.argmax(bad))] if bad.any() else "solver"
+                    raise RunFault(who, T, T / ts, "step size underflow: the circuit cannot "
+                                   "be integrated here")
+                continue
+            self.stats["steps"] += 1
+            h_next = h * (GROW_MAX if err == 0 else
+                          min(GROW_MAX, max(SHRINK_MIN, SAFETY * err ** -ORDER_EXP)))
+            # interior point: surfaces, overloads and domains are checked at the middle of
+            # every step as well as at its end
+            xm = _dense(x, h, K, 0.5)
+            _, ym, auxm, rdm = circ.deriv(xm)
+            self.nfev += 1
+            theta_end = self._locate_surfaces(x, h, K, ym, auxm, rdm, y1, aux1, rd1)
+            crossed = theta_end is not None
+            if crossed:
+                x1 = _dense(x, h, K, theta_end)
+                f1, y1, aux1, rd1 = circ.deriv(x1)
+                tm = 0.5 * theta_end
+                ym = circ.signals(_dense(x, h, K, tm))[0]
+                self.nfev += 2
+            else:
+                theta_end, tm = 1.0, 0.5
+            self._check_domain(x, h, K, (tm, theta_end), (ym, y1))
+            self._refine_peaks(x, h, K, theta_end, ym, y1)
+            halt_theta = self._overloads(x, h, K, (tm, theta_end), (ym, y1))
+            if halt_theta is not None:
+                Tc = T + halt_theta * h
+                xh = _dense(x, h, K, halt_theta)
+                yh = circ.signals(xh)[0]
+                self._samples(x, h, K, Tc, yh)
+                keep = self.T_s[:self.k_next]
+                self.T_s, self.Y = keep, self.Y[:self.k_next]
+                if not len(keep) or keep[-1] < Tc:
+                    self.T_s = np.append(keep, Tc)
+                    self.Y = np.vstack([self.Y, yh])
+                self.T, self.x = Tc, xh
+                break
+            T1 = T + theta_end * h
+            self._samples(x, h, K, T1, y1)
+            self.T, self.x, self.f0, self.y_prev = T1, x1, f1, y1
+            if crossed:
+                self.stats["events"] += 1
+                self._flip()
+                self.f0, self.y_prev, _, _ = circ.deriv(self.x)
+                h_next = max(h_next, h)
+            h = h_next
+        return self._result()
 
-    # close open overload intervals
-    T_final = T
-    for j in range(len(amps)):
-        if over[j] and not np.isnan(over_since[j]):
-            time_over[j] += T_final - over_since[j]
-    overloads = []
-    for j in np.flatnonzero(~np.isnan(first_T)):
-        el = model.elements[names[amps[j]]]
-        overloads.append(Overload(el.id, el.label.text if el.label else "", float(first_T[j]),
-                                  float(first_T[j] / ts), float(peaks[amps[j]]),
-                                  float(time_over[j] / ts)))
-    overloads.sort(key=lambda o: o.first_T)
-    stats["rhs_evaluations"] = nfev
-    if halted is None and k_next < len(T_s):
-        T_s, Y = T_s[:k_next], Y[:k_next]
-    return RunResult(model, T_s, Y, peaks, overloads, events, stats, halted)
+    def _result(self) -> RunResult:
+        model, ts = self.model, self.ts
+        for j in range(len(self.amps)):
+            if self.over[j] and not np.isnan(self.over_since[j]):
+                self.time_over[j] += self.T - self.over_since[j]
+        overloads = []
+        for j in np.flatnonzero(~np.isnan(self.first_T)):
+            el = model.elements[self.names[self.amps[j]]]
+            overloads.append(Overload(el.id, el.label.text if el.label else "",
+                                      float(self.first_T[j]), float(self.first_T[j] / ts),
+                                      float(self.peaks[self.amps[j]]),
+                                      float(self.time_over[j] / ts)))
+        overloads.sort(key=lambda o: o.first_T)
+        self.stats["rhs_evaluations"] = self.nfev
+        T_s, Y = self.T_s, self.Y
+        if self.halted is None and self.k_next < len(T_s):
+            T_s, Y = T_s[:self.k_next], Y[:self.k_next]
+        return RunResult(model, T_s, Y, self.peaks, overloads, self.events, self.stats,
+                         self.halted)
+
+
+def simulate(model, until_T=None) -> RunResult:
+    """Run a compiled model from its IC to until_T (computer seconds; default: its until)."""
+    return _Stepper(model, model.until_T if until_T is None else until_T).run()

@@ -6,8 +6,9 @@ import sys
 from ..emulator import report
 from ..emulator.api import compile_patch, load, run
 from ..emulator.compile import compile_patch as compile_case
+from ..emulator.resolve import default_case
 from .common import EXIT_BAD_INPUT, EXIT_OK, EXIT_OVERLOAD, print_diagnostics
-from ..errors import PatchErrors
+from ..errors import PatchErrors, UsageError
 
 
 def add_parsers(sub):
@@ -30,7 +31,11 @@ def cmd_run(args) -> int:
     for d in r.model.diagnostics:
         if d.severity == "warning":
             print(d, file=sys.stderr)
-    tp, op = report.write_run(r, args.out)
+    try:
+        tp, op = report.write_run(r, args.out)
+    except OSError as exc:
+        raise UsageError(f"--out {args.out}: cannot write the traces: "
+                         f"{exc.strerror or exc}") from None
     print(report.summary(r))
     print(f"wrote {tp} and {op}")
     if args.strict and r.overloads:
@@ -41,7 +46,10 @@ def cmd_run(args) -> int:
 def check_patch(path: str):
     """Compile every case of a patch; return (errors, warnings) as Diagnostics, deduplicated."""
     patch = load(path)
-    cases = list(patch.cases) or [None]
+    # every case, and the configuration a plain `eai680 run` uses when there is no default
+    cases = list(patch.cases)
+    if default_case(patch) is None:
+        cases = [None] + cases
     seen, diags = set(), []
     for case in cases:
         try:

@@ -26,31 +26,47 @@ Numerical method
 The right-hand side is continuous everywhere but not smooth: its derivative
 jumps where e = 0 (sgn e in the radicand, |e| in the criterion), where
 e = +/-e_o (dead zone), where the radicand P_s - sgn(e) P_L crosses 0 and at
-the corners of the input X_c(t); sqrt|P_L| has an infinite slope at P_L = 0.
-The integration is therefore done piecewise:
+the corners of the input X_c(t); sqrt|P_L| (hole) and sqrt(radicand) have
+an infinite slope where their argument is 0.  The integration is piecewise:
 
 * it is split at the input corners (ramp end, triangle corners), each piece
   having X_c(t) = X_a + r (t - t_a) exactly;
 * inside a piece the branch of every switch (sign of e, valve region, valve
-  cut off by a negative radicand) is FROZEN, so the right-hand side used by
-  the solver is the smooth (polynomial / analytic) continuation of the
-  current branch.  No step ever sees a kink: terminal events locate the
-  switching surfaces (to ~machine precision on the dense output) and the
-  integration restarts there with the new branch;
-* P_L = 0 is a terminal event too, so the sqrt singularity of Q_h always
-  sits at the start of a fresh integration, where the solver's own step
-  control starts from a tiny step.  (Q_h itself uses the true odd function
-  sgn(P) sqrt|P|: it is continuous, so there is no branch to freeze.)
+  cut off by a negative radicand) is FROZEN, so the right-hand side the
+  solver sees is the smooth continuation of the current branch and no step
+  straddles a kink.  Terminal events locate the switching surfaces (brentq
+  on the step's interpolant, ~1 ulp in t) and the integration restarts
+  there with the new branch;
+* a surface crossed and re-crossed inside ONE step is invisible to events
+  (sign test at step ends only) and would leave the wrong branch frozen
+  for that step.  Every step is therefore checked at 3 interior points;
+  a step whose indicator dips below -1e-12 in (-1e-9 psi) is redone with
+  max_step = 1/8 of it (``info["retries"]``);
+* P_L = 0 is a terminal event too (Q_h itself uses the true odd function
+  sgn(P) sqrt|P|, continuous, so there is no branch to freeze), with
+  hysteresis: after a crossing it re-arms only once |P_L| > 1e-4 psi, or a
+  P_L creeping through 0 at the noise level would restart thousands of
+  times;
+* event functions are  s*g + 1e-300  with direction -1 (s = sign of g on
+  the branch), masked to |g| for 1e-13 s after a restart: an indicator
+  that is identically 0 never fires, and a restart on its own surface can
+  neither re-fire nor return a spurious root one ulp later.  Consecutive
+  zero-length segments are counted and escaped (``info["nudges"]``), and
+  the number of segments is capped, so nothing can loop forever.
 
-Every event function is written as  s * g(t, y) + tiny  with direction -1,
-where s is the sign of g on the current branch; "tiny" (1e-300) means an
-indicator that is identically 0 (e.g. e = 0 when nothing moves) never
-fires, and an event restarted exactly on its own surface cannot re-fire at
-the restart point.  A counter of consecutive zero-length segments stops any
-possible chattering loop (see ``_MAX_ZERO_PROGRESS``).
-
-Default method: Radau with an analytic Jacobian (see README notes in
-``solve``); LSODA and DOP853 are available for cross-checking.
+Methods.  Default DOP853 (explicit, order 8).  Its dense output is ~10x less
+accurate than its step points, so every sample and every restart state is
+computed by one fresh DOP853 step from the start of the accepted step that
+contains it (see ``_refined``): samples are then as accurate as step points
+and independent of which other samples were requested.  "Radau" (analytic
+Jacobian, |P_L| and radicand floored at 1e-2 psi in the Jacobian) and
+"LSODA" are available as cross-checks.  Measured at rtol = 1e-10 against
+DOP853 at rtol = 1e-13, on the Appendix C and Section 4.1 sets and ~50
+variants (step, triangle, retraction, overlap, no load, radicand < 0):
+DOP853 <= ~1e-8 (typ. 1e-9) of each trace's range, Radau ~1e-10..1e-8,
+LSODA ~1e-9..3e-8; DOP853 is also the fastest except in near-zero-pressure
+creeping (no load), where the sqrt term is locally stiff and Radau is
+10-30x slower still.
 """
 
 from __future__ import annotations
@@ -68,11 +84,19 @@ REQUIRED_KEYS = (
     "X_total",
 )
 
-# indices of the state vector
-_Y, _V, _P, _C = 0, 1, 2, 3
-
 _TINY = 1e-300            # bias of every event function (see module doc)
-_PJ = 1e-2
+_PJ = 1e-2                # [psi] floor of |P_L| and of the radicand in the Jacobian:
+                          # the true d sqrt(x)/dx is infinite at x = 0, and an
+                          # implicit method fed that "stiffness" pins the state to
+                          # the singular point and filters out its own error
+                          # estimate (seen: P_L stuck at exactly P_s under Radau)
+_CHECK_FRACS = np.array([0.25, 0.5, 0.75])   # interior points checked per step
+_MASK = 1e-13            # [s, relative to max(1, t)] event mask after a restart
+_P_ARM = 1e-4            # [psi] re-arming level of the P_L = 0 event
+_THR_IN = 1e-12           # [in]  depth of a missed e-surface crossing that triggers a redo
+_THR_PSI = 1e-9           # [psi] same for the radicand surface
+_JAC_METHODS = ("Radau", "BDF", "LSODA")
+DEFAULT_METHOD = "DOP853"
 _MAX_SEGMENTS = 200_000   # hard stop: never loop forever
 _MAX_ZERO_PROGRESS = 8    # consecutive zero-length segments before nudging
 
@@ -120,7 +144,18 @@ def _pieces(p: _Par, t_end: float):
     """Input X_c(t) as a list of exact linear pieces (t_a, t_b, X_a, rate).
 
     Each piece holds X_c(t) = X_a + rate*(t - t_a) for t_a <= t <= t_b.
+    A last piece shorter than 1e-12 t_end (a corner at t_end up to
+    round-off) is merged into the one before.
     """
+    out = _raw_pieces(p, t_end)
+    while len(out) > 1 and out[-1][1] - out[-1][0] <= 1e-12 * t_end:
+        last = out.pop()
+        ta, _, Xa, r = out.pop()
+        out.append((ta, last[1], Xa, r))
+    return out
+
+
+def _raw_pieces(p: _Par, t_end: float):
     xd, xt = p.Xdot_c, p.X_total
     if p.step:
         s = -1.0 if xd < 0 else 1.0
@@ -133,6 +168,7 @@ def _pieces(p: _Par, t_end: float):
     if not p.sawtooth:
         if T >= t_end:
             return [(0.0, t_end, 0.0, s * r)]
+        # (a ramp end within round-off of t_end is merged by _pieces)
         return [(0.0, T, 0.0, s * r), (T, t_end, s * xt, 0.0)]
     out = []
     kk = 0
@@ -186,14 +222,16 @@ def linkage_input(params: dict, t) -> np.ndarray:
 #   q   : valve region, +1 (e > e_o), 0 (|e| < e_o), -1 (e < -e_o);
 #         when e_o == 0 the region is tied to se (q == se)
 #   cav : 1 when the radicand P_s - se*P_L is negative (Q_L = 0)
-#   sp  : +1/-1, sign of P_L (only drives the P_L = 0 event)
+#   sp  : +1/-1, sign of P_L (only drives the P_L = 0 event), or 0 while
+#         the P_L = 0 event is disarmed: after a zero crossing (and at
+#         t = 0, where P_L = 0) the P_L = 0 event is re-armed only once
+#         |P_L| has reached _P_ARM.  Without this hysteresis a P_L that
+#         creeps through 0 at the 1e-8 psi noise level (no-load settling,
+#         where the sqrt|P_L| hole flow dominates) produces thousands of
+#         meaningless restarts.
 #
-# An indicator is (name, function of (t, y, X) -> float, positive while the
-# branch holds).
-
-def _e_of(p, X, Y):
-    return (X - Y) / p.G_m
-
+# An indicator is (name, g) with g(e, P_L) > 0 while the branch holds; the
+# same lambdas work on floats (events) and on numpy arrays (step checks).
 
 def _indicators(p: _Par, mode):
     se, q, cav, sp = mode
@@ -210,12 +248,15 @@ def _indicators(p: _Par, mode):
             ind.append(("q0-", lambda e, P: e + eo))          # reaches -e_o
     rad_sign = -1.0 if cav else 1.0
     ind.append(("cav", lambda e, P: rad_sign * (p.P_s - se * P)))
-    ind.append(("sp", lambda e, P: sp * P))
+    if sp:
+        ind.append(("sp", lambda e, P: sp * P))
+    else:
+        ind.append(("arm", lambda e, P: _P_ARM - abs(P)))
     return ind
 
 
-def _apply(p: _Par, mode, name):
-    """Mode after the indicator `name` crossed zero."""
+def _apply(p: _Par, mode, name, P):
+    """Mode after the indicator `name` crossed zero (P: P_L there)."""
     se, q, cav, sp = mode
     if name == "se":
         se = -se
@@ -230,7 +271,9 @@ def _apply(p: _Par, mode, name):
     elif name == "cav":
         cav = 1 - cav
     elif name == "sp":
-        sp = -sp
+        sp = 0                                    # P_L = 0 crossed: disarm
+    elif name == "arm":
+        sp = 1 if P > 0 else -1                   # |P_L| = _P_ARM: arm
     return (se, q, cav, sp)
 
 
@@ -250,24 +293,14 @@ def _initial_mode(p: _Par, X0: float, rate: float):
         se = 1
     if p.e_o == 0.0:
         q = se
-        eeff0 = e0
     elif e0 > p.e_o:
-        q, eeff0 = 1, e0 - p.e_o
+        q = 1
     elif e0 < -p.e_o:
-        q, eeff0 = -1, e0 + p.e_o
+        q = -1
     else:
-        q, eeff0 = 0, 0.0
+        q = 0
     cav = 1 if p.P_s < 0.0 else 0                 # radicand is P_s at P_L = 0
-    # P' = k Q_L(0);  if 0:  P'' = k (dQ_L/dt - A V'),  V' = -F/m
-    QL0 = p.Kv * eeff0 * math.sqrt(max(p.P_s, 0.0)) if not cav else 0.0
-    if QL0 != 0.0:
-        sp = _sgn(QL0)
-    else:
-        dQ = 0.0
-        if p.e_o == 0.0 and e0 == 0.0 and not cav:
-            dQ = p.Kv * math.sqrt(max(p.P_s, 0.0)) * rate / p.G_m
-        d2 = dQ + p.A * F0 / p.m
-        sp = _sgn(d2) or 1
+    sp = 0                                        # P_L(0) = 0: event disarmed
     return (se, q, cav, sp)
 
 
@@ -281,7 +314,7 @@ def _make_rhs(p: _Par, mode, Xa: float, ta: float, rate: float):
     Gm, eo, Ps, Kv, Kh, k, Lt, gc = p.G_m, p.e_o, p.P_s, p.Kv, p.Kh, p.k, p.L_t, p.gc
     open_ = (q != 0) and not cav
     shift = q * eo                    # e_eff = e - q e_o on an open branch
-    sqrt, sin, cos, fabs = math.sqrt, math.sin, math.cos, math.fabs
+    sqrt, sin, fabs = math.sqrt, math.sin, math.fabs
 
     def rhs(t, y):
         Y, V, P, _ = y.tolist()
@@ -306,7 +339,7 @@ def _make_rhs(p: _Par, mode, Xa: float, ta: float, rate: float):
         dQdY = dQdP = 0.0
         if open_:
             rad = Ps - se * P
-            sr = sqrt(rad) if rad > 1e-300 else 1e-150
+            sr = sqrt(rad if rad > _PJ else _PJ)
             dQdY = -Kv * sr / Gm
             dQdP = -Kv * (e - shift) * se / (2.0 * sr)
         aP = fabs(P)
@@ -322,20 +355,117 @@ def _make_rhs(p: _Par, mode, Xa: float, ta: float, rate: float):
         J[3, 0] = -gc * se / Gm
         return J
 
-    return rhs, jac
+    def rhs_vec(t, y):
+        """rhs for many (t, y) at once: t (n,), y (4, n) -> (4, n)."""
+        Y, V, P = y[0], y[1], y[2]
+        e = (Xa + rate * (t - ta) - Y) / Gm
+        if open_:
+            rad = Ps - se * P
+            QL = Kv * (e - shift) * np.sqrt(np.maximum(rad, 0.0))
+        else:
+            QL = 0.0
+        Qh = Kh * np.sqrt(np.abs(P)) * np.sign(P)
+        phi = 1.0 + eps * np.sin(om * t)
+        return np.stack((
+            V,
+            (P * A - B * V - (F1 + F2 * V) * phi) / m,
+            k * (QL - A * V - Lt * P - Qh),
+            gc * se * e,
+        ))
+
+    return rhs, jac, rhs_vec
 
 
-def _make_events(p: _Par, mode, Xa, ta, rate):
+# ---------------------------------------------------------------------------
+# exact sampling for DOP853
+# ---------------------------------------------------------------------------
+#
+# The 7th-order dense output of DOP853 is about ten times less accurate than
+# the solution at the solver's own step points.  For DOP853 every sample
+# (and every event state used as a restart point) is therefore computed by
+# one fresh DOP853 step of length t - t_i from the start t_i of the accepted
+# step containing t, with the frozen right-hand side of that step.  That
+# step is shorter than the accepted one, so its local error is smaller, and
+# the sample is as accurate as the step points; it also makes every sample
+# independent of which other samples were requested.
+
+try:                                   # private but stable since scipy 1.4
+    from scipy.integrate._ivp import dop853_coefficients as _D853
+    _RK_NS = int(_D853.N_STAGES)
+    _RK_A = np.array(_D853.A[:_RK_NS, :_RK_NS], dtype=float)
+    _RK_B = np.array(_D853.B, dtype=float)
+    _RK_C = np.array(_D853.C[:_RK_NS], dtype=float)
+except Exception:                      # pragma: no cover - fall back to dense output
+    _RK_A = None
+
+
+def _rk_step_vec(fvec, t, y, h):
+    """One DOP853 step (8th-order solution) for many start points at once."""
+    K = np.empty((_RK_NS,) + y.shape)
+    K[0] = fvec(t, y)
+    for s in range(1, _RK_NS):
+        dy = np.tensordot(_RK_A[s, :s], K[:s], axes=(0, 0)) * h
+        K[s] = fvec(t + _RK_C[s] * h, y + dy)
+    return y + h * np.tensordot(_RK_B, K, axes=(0, 0))
+
+
+def _refined(sol, fvec, tt):
+    """Solution of one DOP853 solve_ivp run at times tt (within its span)."""
+    tt = np.atleast_1d(np.asarray(tt, dtype=float))
+    ts = np.asarray(sol.ts)
+    i = np.clip(np.searchsorted(ts, tt, side="left") - 1, 0, ts.size - 2)
+    y0 = np.stack([sol.interpolants[k].y_old for k in i], axis=1)
+    return _rk_step_vec(fvec, ts[i], y0, tt - ts[i])
+
+
+def _make_events(p: _Par, mode, Xa, ta, rate, t0):
+    """Terminal event functions  s*g + tiny  (direction -1) of the branch.
+
+    Within _MASK of the restart time t0 the function returns |g| + tiny:
+    the branch holds there by construction (the surface just crossed sits
+    at t0 up to a few ulps, and g may have either sign there), so the root
+    finder can neither return a spurious root at t0 + 1 ulp nor get an
+    inconsistent bracket from solvers whose interpolant does not reproduce
+    the step's start point exactly (LSODA).  A genuine re-crossing less
+    than _MASK after t0 is a graze of no consequence."""
     Gm = p.G_m
+    tm = t0 + _MASK * max(1.0, abs(t0))
     evs, names = [], []
     for name, g in _indicators(p, mode):
         def ev(t, y, g=g):
-            return g((Xa + rate * (t - ta) - float(y[0])) / Gm, float(y[2])) + _TINY
+            v = g((Xa + rate * (t - ta) - float(y[0])) / Gm, float(y[2]))
+            return (v if t > tm else abs(v)) + _TINY
         ev.terminal = True
         ev.direction = -1.0
         evs.append(ev)
         names.append(name)
     return evs, names
+
+
+def _violation(p: _Par, mode, sol, Xa, ta, rate):
+    """Index of the first solver step inside which a branch indicator went
+    clearly negative although no event was detected at the step ends (a
+    surface crossed twice within one step), or None.
+
+    'sp'/'arm' are not checked: Q_h is not frozen, so a missed sign change
+    of P_L only costs the courtesy restart, never a wrong branch."""
+    ts = np.asarray(sol.ts)
+    if ts.size < 2:
+        return None
+    h = np.diff(ts)
+    tt = (ts[:-1, None] + _CHECK_FRACS[None, :] * h[:, None]).ravel()
+    yy = sol(tt)
+    e = (Xa + rate * (tt - ta) - yy[0]) / p.G_m
+    P = yy[2]
+    bad = np.zeros(tt.size, dtype=bool)
+    for name, g in _indicators(p, mode):
+        if name == "sp" or name == "arm":
+            continue
+        thr = _THR_PSI if name == "cav" else _THR_IN
+        bad |= g(e, P) < -thr
+    if not bad.any():
+        return None
+    return int(np.argmax(bad) // _CHECK_FRACS.size)
 
 
 def _reconcile(p: _Par, mode, t, y, Xa, ta, rate, skip=()):
@@ -349,7 +479,7 @@ def _reconcile(p: _Par, mode, t, y, Xa, ta, rate, skip=()):
             if name in skip:
                 continue
             if g(e, y[2]) + _TINY < 0.0:
-                mode = _apply(p, mode, name)
+                mode = _apply(p, mode, name, float(y[2]))
                 skip = tuple(skip) + (_counterpart(name),)
                 changed = True
                 break
@@ -367,15 +497,37 @@ def _counterpart(name):
 # ---------------------------------------------------------------------------
 
 class _Segment:
-    __slots__ = ("t0", "t1", "sol", "y1")
+    __slots__ = ("t0", "t1", "sol", "y1", "fvec")
 
-    def __init__(self, t0, t1, sol, y1):
+    def __init__(self, t0, t1, sol, y1, fvec=None):
         self.t0, self.t1, self.sol, self.y1 = t0, t1, sol, y1
+        self.fvec = fvec          # set when samples are refined (DOP853)
+
+    def at(self, tt):
+        """States (4, n) at times tt in [t0, t1]."""
+        tt = np.clip(np.asarray(tt, dtype=float), self.t0, self.t1)
+        if self.sol is None or self.t1 <= self.t0:
+            return np.repeat(self.y1[:, None], tt.size, axis=1)
+        if self.fvec is not None:
+            vals = _refined(self.sol, self.fvec, tt)
+        else:
+            vals = np.atleast_2d(self.sol(tt))
+            if vals.shape[0] != 4:
+                vals = vals.T
+        on_end = tt == self.t1
+        if np.any(on_end):
+            vals[:, on_end] = self.y1[:, None]
+        return vals
 
 
 def integrate(params: dict, t_end: float, *, rtol=1e-10, atol=None,
-              method: str = "Radau", first_step=None):
-    """Integrate to t_end; returns (segments, info).  See ``solve``."""
+              method: str = DEFAULT_METHOD):
+    """Integrate to t_end; returns (segments, info).  See ``solve``.
+
+    info: n_events, events [(t, name)], n_segments, nfev, retries (steps
+    redone with a smaller max_step because a surface was crossed twice
+    inside one step), nudges (zero-progress escapes; should be 0),
+    radicand_negative."""
     p = _Par(params)
     t_end = float(t_end)
     if not t_end > 0.0:
@@ -388,25 +540,31 @@ def integrate(params: dict, t_end: float, *, rtol=1e-10, atol=None,
     mode = _initial_mode(p, pieces[0][2], pieces[0][3])
     segments = []
     info = {"n_events": 0, "events": [], "n_segments": 0, "nfev": 0,
-            "radicand_negative": bool(mode[2]), "nudges": 0}
-    jac_methods = ("Radau", "BDF", "LSODA")
+            "radicand_negative": bool(mode[2]), "nudges": 0, "retries": 0}
     zero_progress = 0
+    max_step = np.inf
+    refine = (method == "DOP853") and _RK_A is not None
     for (ta, tb, Xa, rate) in pieces:
         mode = _reconcile(p, mode, t, y, Xa, ta, rate)
         while t < tb:
             if len(segments) >= _MAX_SEGMENTS:
                 raise RuntimeError("too many segments: switching loop?")
-            rhs, jac = _make_rhs(p, mode, Xa, ta, rate)
-            evs, names = _make_events(p, mode, Xa, ta, rate)
-            kw = {}
-            if method in jac_methods:
+            rhs, jac, rhs_vec = _make_rhs(p, mode, Xa, ta, rate)
+            fvec = rhs_vec if refine else None
+            if tb - t <= 1e-14 * max(1.0, abs(tb)):
+                # remainder of ~1 ulp (an event on a piece end): one Euler
+                # step, far below any tolerance
+                y = y + (tb - t) * rhs(t, y)
+                segments.append(_Segment(t, tb, None, y.copy()))
+                t = tb
+                break
+            kw = {"max_step": max_step} if np.isfinite(max_step) else {}
+            if method in _JAC_METHODS:
                 kw["jac"] = jac
-            if first_step is not None:
-                kw["first_step"] = min(first_step, tb - t)
             if zero_progress >= _MAX_ZERO_PROGRESS:
-                # pathological grazing: take a tiny step with no events,
-                # then re-read every branch from the state (never reached in
-                # the tests; recorded in info["nudges"]).
+                # pathological grazing: a tiny step with no events, then
+                # re-read every branch from the state (never reached in the
+                # tests; counted in info["nudges"]).
                 h = min(1e-12 * max(1.0, abs(t)), tb - t)
                 sol = solve_ivp(rhs, (t, t + h), y, method=method, rtol=rtol,
                                 atol=atol, dense_output=True, **kw)
@@ -416,20 +574,45 @@ def integrate(params: dict, t_end: float, *, rtol=1e-10, atol=None,
                 info["nudges"] += 1
                 zero_progress = 0
                 continue
+            evs, names = _make_events(p, mode, Xa, ta, rate, t)
             sol = solve_ivp(rhs, (t, tb), y, method=method, rtol=rtol, atol=atol,
                             events=evs, dense_output=True, **kw)
             if not sol.success:
                 raise RuntimeError(f"solve_ivp failed at t={t}: {sol.message}")
             info["nfev"] += sol.nfev
+            bad = _violation(p, mode, sol.sol, Xa, ta, rate)
+            if bad is not None:
+                # a switching surface was crossed and re-crossed inside one
+                # step: keep the steps before it, redo it with smaller steps
+                ts = np.asarray(sol.sol.ts)
+                tr = float(ts[bad])
+                h_bad = float(ts[bad + 1] - ts[bad])
+                if tr > t:
+                    if refine:
+                        yr = _refined(sol.sol, fvec, [tr])[:, 0]
+                    else:
+                        yr = np.asarray(sol.sol(tr), dtype=float).copy()
+                    segments.append(_Segment(t, tr, sol.sol, yr, fvec))
+                    t, y = tr, yr
+                max_step = h_bad / 8.0
+                info["retries"] += 1
+                if max_step < 1e-13 * max(1.0, abs(t)):
+                    raise RuntimeError(f"cannot resolve a grazing switch at t={t}")
+                continue
+            max_step = np.inf
             if sol.status == 1:
                 fired = [i for i, te in enumerate(sol.t_events) if len(te)]
                 i = fired[0]
                 te = float(sol.t_events[i][-1])
-                ye = np.array(sol.y_events[i][-1], dtype=float)
-                zero_progress = zero_progress + 1 if te <= t else 0
-                segments.append(_Segment(t, te, sol.sol, ye))
+                if refine:
+                    ye = _refined(sol.sol, fvec, [te])[:, 0]
+                else:
+                    ye = np.array(sol.y_events[i][-1], dtype=float)
+                zero_progress = (zero_progress + 1
+                                 if te <= t + 2 * _MASK * max(1.0, abs(t)) else 0)
+                segments.append(_Segment(t, te, sol.sol, ye, fvec))
                 name = names[i]
-                mode = _apply(p, mode, name)
+                mode = _apply(p, mode, name, float(ye[2]))
                 info["n_events"] += 1
                 info["events"].append((te, name))
                 if mode[2]:
@@ -441,7 +624,7 @@ def integrate(params: dict, t_end: float, *, rtol=1e-10, atol=None,
                     info["radicand_negative"] = True
             else:
                 y = sol.y[:, -1].copy()
-                segments.append(_Segment(t, tb, sol.sol, y))
+                segments.append(_Segment(t, tb, sol.sol, y, fvec))
                 t = tb
                 zero_progress = 0
         t = tb
@@ -457,25 +640,13 @@ def _sample(segments, t_eval):
     idx = np.minimum(idx, len(segments) - 1)
     for j in np.unique(idx):
         sel = np.nonzero(idx == j)[0]
-        seg = segments[j]
-        tt = t_eval[sel]
-        if seg.t1 > seg.t0:
-            vals = np.atleast_2d(seg.sol(np.clip(tt, seg.t0, seg.t1)))
-            if vals.shape[0] != 4:
-                vals = vals.T
-        else:
-            vals = np.repeat(seg.y1[:, None], tt.size, axis=1)
-        # exact end-of-segment state where a sample sits on the boundary
-        on_end = tt == seg.t1
-        if np.any(on_end):
-            vals[:, on_end] = seg.y1[:, None]
-        out[:, sel] = vals
+        out[:, sel] = segments[j].at(t_eval[sel])
     out[:, t_eval == 0.0] = 0.0
     return out
 
 
 def solve(params: dict, t_end: float, t_eval: np.ndarray, *, rtol=1e-10,
-          atol=None, method: str = "Radau") -> dict:
+          atol=None, method: str = DEFAULT_METHOD) -> dict:
     """Reference solution sampled at t_eval (0 <= t_eval <= t_end).
 
     params: floats in problem units (in, lb, s, psi; gamma in degrees):
@@ -485,7 +656,7 @@ def solve(params: dict, t_end: float, t_eval: np.ndarray, *, rtol=1e-10,
     rtol: relative tolerance (default 1e-10).
     atol: None -> per state (1e-13 in, 1e-11 in/s, 1e-8 psi, 1e-14 in s);
         a scalar or a 4-vector is passed to solve_ivp as is.
-    method: "Radau" (default), "LSODA" or "DOP853" (cross-checks).
+    method: "DOP853" (default), or "Radau" / "LSODA" for cross-checks.
 
     Returns numpy arrays 't', 'X_c', 'Y_c', 'Ydot_c', 'P_L', 'e', 'Q_L',
     'Q_h', 'F_dyn', 'CTN' sampled at t_eval, and 'radicand_negative'
