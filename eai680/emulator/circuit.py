@@ -44,7 +44,9 @@ class Circuit:
                 nlg.append((key, self._group(key, els)))
             self.groups.append((lin, lin_idx, nlg))
         self.bits = None
-        self.K = None
+        self.KT = None
+        self.DT = np.ascontiguousarray(self.D.T)
+        self.ST = np.ascontiguousarray(self.S.T)
 
     def _group(self, key, els):
         n = self.n_sig
@@ -63,6 +65,7 @@ class Circuit:
                 for s, gain in e.ins:
                     W[i, s] += gain
             g["W"] = W
+            g["WT"] = np.ascontiguousarray(W.T)
             g["c"] = np.array([e.p.get("mul_k", 1.0) / e.p.get("fb_gain", 1.0) for e in els])
             if key == "div":
                 g["vi"] = np.array([e.p["divisor"] for e in els], dtype=int)
@@ -110,8 +113,8 @@ class Circuit:
                         A[i, pos[s]] += c
                     else:
                         C[i, s] += c
-            Ks.append(np.linalg.solve(np.eye(len(lin)) - A, C))
-        self.K = Ks
+            Ks.append(np.ascontiguousarray(np.linalg.solve(np.eye(len(lin)) - A, C).T))
+        self.KT = Ks
         op = self.static_op.copy()
         for i, el in enumerate(self.m.integrators):
             for name in ("hold", "reset"):
@@ -136,54 +139,59 @@ class Circuit:
         """All element outputs y and raw nonlinear outputs aux at integrator state x.
 
         x may carry leading batch axes (..., n_integrators); y is then (..., n_signals).
+        Matrices are kept transposed (y @ M.T) so one code path serves both shapes.
         """
         x = np.asarray(x, dtype=float)
+        batched = x.ndim > 1
+        E = Ellipsis
         shape = x.shape[:-1] + (self.n_sig,)
         y = np.zeros(shape)
         aux = np.zeros(shape)
-        y[..., ONE] = 1.0
-        y[..., self.int_sig] = x
-        for (lin, lin_idx, nlg), K in zip(self.groups, self.K):
-            if K is not None:
-                y[..., lin_idx] = y @ K.T
+        if batched:
+            y[..., ONE] = 1.0
+            y[..., self.int_sig] = x
+        else:
+            y[ONE] = 1.0
+            y[self.int_sig] = x
+        for (lin, lin_idx, nlg), KT in zip(self.groups, self.KT):
+            if KT is not None:
+                y[(E, lin_idx) if batched else lin_idx] = y @ KT
             for key, g in nlg:
-                idx = g["idx"]
+                take = (lambda i: y[..., i]) if batched else y.__getitem__
                 if key == "mul":
-                    raw = -g["c"] * y[..., g["xi"]] * y[..., g["yi"]]
+                    raw = -g["c"] * take(g["xi"]) * take(g["yi"])
                 elif key == "sqrt":
-                    dom = g["c"] * (y @ g["W"].T)
-                    raw = -np.sqrt(np.maximum(dom, 0.0))
+                    raw = -np.sqrt(np.maximum(g["c"] * (y @ g["WT"]), 0.0))
                 elif key == "div":
-                    v = y[..., g["vi"]]
                     with np.errstate(divide="ignore", invalid="ignore"):
-                        raw = g["c"] * (y @ g["W"].T) / v
+                        raw = g["c"] * (y @ g["WT"]) / take(g["vi"])
                 else:  # fn: straight segments, end segments extended
-                    xv = g["gi"] * y[..., g["xi"]]
+                    xv = g["gi"] * take(g["xi"])
                     with np.errstate(invalid="ignore"):
                         seg = (np.clip(xv[..., None], g["lo_x"], g["hi_x"]) - g["lo_x"]) * g["slope"]
                     seg = np.where(np.isfinite(seg), seg, 0.0)
                     raw = (g["y0"] + seg.sum(axis=-1)
                            + g["s_first"] * np.minimum(xv - g["x0"], 0.0)
                            + g["s_last"] * np.maximum(xv - g["x_last"], 0.0))
-                aux[..., idx] = raw
-                out = raw
+                key_idx = (E, g["idx"]) if batched else g["idx"]
+                aux[key_idx] = raw
                 if g["clip"] > 0:
-                    out = np.where(self.bits[g["hi"]], g["clip"],
+                    raw = np.where(self.bits[g["hi"]], g["clip"],
                                    np.where(~self.bits[g["lo"]], -g["clip"], raw))
-                y[..., idx] = out
+                y[key_idx] = raw
         return y, aux
 
     def deriv(self, x):
         """(integrator derivatives, signals, raw nonlinear outputs, raw integrator inputs)."""
         y, aux = self.signals(x)
-        rd = y @ self.D.T
+        rd = y @ self.DT
         return rd * self.opmask, y, aux, rd
 
     def surface_values(self, y, aux, rd):
         if not len(self.off0):
             return np.zeros(y.shape[:-1] + (0,))
         ext = np.concatenate((y, aux, rd), axis=-1)
-        return ext @ self.S.T + np.where(self.bits, self.off1, self.off0)
+        return ext @ self.ST + np.where(self.bits, self.off1, self.off0)
 
     def consistent_bits(self, x, bits=None, max_iter=20):
         """Bits that agree with the surfaces at state x (the start of a run, or static test).
@@ -198,7 +206,7 @@ class Circuit:
             _, y, aux, rd = self.deriv(x)
             ext = np.concatenate((y, aux, rd))
             mid = (self.off0 + self.off1) / 2
-            new = (ext @ self.S.T + mid) > 0 if ns else bits
+            new = (ext @ self.ST + mid) > 0 if ns else bits
             if np.array_equal(new, bits):
                 return bits
             bits = new

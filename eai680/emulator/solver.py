@@ -7,15 +7,21 @@ the seven stages (the last is f(T + h, x1), reused as the next f0). The driver a
 the step when the scaled RMS error is <= 1, otherwise retries with a smaller h.
 
 After an accepted step every switching surface (comparators, limiter corners, absolute
-value signs, clip levels) is evaluated at T + h. A surface whose sign disagrees with its
-latched bit has been crossed: the crossing is located on the dense-output interpolant,
-the step is cut there, the bit flips and integration restarts from the event. Bits are
-never changed inside a step, so the right-hand side stays smooth and the method keeps
-its full order. A surface that lands exactly on zero and stays there does not count as
-a crossing (strict inequalities), so a stopped ramp does not retrigger forever.
+value signs, clip levels) is evaluated at the middle of the step (on the dense-output
+interpolant) and at its end. A surface whose sign disagrees with its latched bit has
+been crossed: the crossing is located on the interpolant, the step is cut there, the bit
+flips and integration restarts from the event. Bits are never changed inside a step, so
+the right-hand side stays smooth and the method keeps its full order. A surface that
+lands exactly on zero and stays there does not count as a crossing (strict
+inequalities), so a stopped ramp does not retrigger forever. The largest step is ten
+sample intervals unless the machine's max_step says otherwise, so a pulse shorter than
+half a step cannot hide between the checks of a polynomial (error-free) stretch.
 
-Every amplifier output is checked against the overload threshold at every step end;
-threshold crossings are located on the interpolant, giving first_T and time over.
+Every amplifier output is checked against the overload threshold at the middle and the
+end of every step; threshold crossings are located on the interpolant (first_T, time
+over), and the peak of an overloaded amplifier inside a step is located by a
+golden-section search. Square-root inputs and divisors are checked the same way and a
+sign fault is reported at the located instant it happens.
 """
 from __future__ import annotations
 

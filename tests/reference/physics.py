@@ -90,6 +90,10 @@ _PJ = 1e-2                # [psi] floor of |P_L| and of the radicand in the Jaco
                           # implicit method fed that "stiffness" pins the state to
                           # the singular point and filters out its own error
                           # estimate (seen: P_L stuck at exactly P_s under Radau)
+_PJ_STIFF = 1e-14         # [psi] the same floor inside a stiffness window (true Jacobian)
+_STIFF_N = 1000            # stiffness monitor: this many DOP853 steps ...
+_STIFF_H = 2e-5            # [s] ... at a mean step below this -> Radau window
+_STIFF_WINDOW = 0.05       # [s] length of a Radau window
 _CHECK_FRACS = np.array([0.25, 0.5, 0.75])   # interior points checked per step
 _MASK = 1e-13            # [s, relative to max(1, t)] event mask after a restart
 _P_ARM = 1e-4            # [psi] re-arming level of the P_L = 0 event
@@ -308,7 +312,11 @@ def _initial_mode(p: _Par, X0: float, rate: float):
 # frozen-branch right-hand side and Jacobian
 # ---------------------------------------------------------------------------
 
-def _make_rhs(p: _Par, mode, Xa: float, ta: float, rate: float):
+def _make_rhs(p: _Par, mode, Xa: float, ta: float, rate: float, pj: float = None):
+    """Frozen-branch f(t, y), its Jacobian, and a vectorised f.  pj is the
+    floor of |P_L| and of the radicand in the Jacobian (default _PJ)."""
+    if pj is None:
+        pj = _PJ
     se, q, cav, sp = mode
     A, B, m, F1, F2, eps, om = p.A, p.B, p.m, p.F1, p.F2, p.eps, p.omega
     Gm, eo, Ps, Kv, Kh, k, Lt, gc = p.G_m, p.e_o, p.P_s, p.Kv, p.Kh, p.k, p.L_t, p.gc
@@ -339,11 +347,11 @@ def _make_rhs(p: _Par, mode, Xa: float, ta: float, rate: float):
         dQdY = dQdP = 0.0
         if open_:
             rad = Ps - se * P
-            sr = sqrt(rad if rad > _PJ else _PJ)
+            sr = sqrt(rad if rad > pj else pj)
             dQdY = -Kv * sr / Gm
             dQdP = -Kv * (e - shift) * se / (2.0 * sr)
         aP = fabs(P)
-        dQh = Kh / (2.0 * sqrt(aP if aP > _PJ else _PJ))
+        dQh = Kh / (2.0 * sqrt(aP if aP > pj else pj))
         phi = 1.0 + eps * sin(om * t)
         J = np.zeros((4, 4))
         J[0, 1] = 1.0
@@ -520,6 +528,40 @@ class _Segment:
         return vals
 
 
+def _make_stiffness_monitor(t0):
+    """Terminal pseudo-event for DOP853 runs: fires when the last
+    _STIFF_N accepted steps advanced less than _STIFF_N * _STIFF_H in t.
+
+    That happens when the hole flow sqrt|P_L| makes the P_L equation stiff
+    (P_L creeping at ~0 psi with a large hole or a closed valve: the
+    eigenvalue is ~ (beta_e/V_o) C_d A_h sqrt(2/rho) / sqrt|P_L|), or when
+    P_L sits at the radicand's sqrt point P_s.  The driver then continues
+    with Radau (true Jacobian) for _STIFF_WINDOW seconds.  It is called at
+    every accepted step end (t increasing); calls from the root finder
+    inside a step do not count.  Once triggered at t_x it is the step
+    function +1 (t < t_x) / -1 (t >= t_x), so the root finder returns t_x."""
+    st = {"last": t0, "times": [], "tx": None}
+
+    def ev(t, y):
+        tx = st["tx"]
+        if tx is not None:
+            return -1.0 if t >= tx else 1.0
+        if t > st["last"]:
+            st["last"] = t
+            times = st["times"]
+            times.append(t)
+            if len(times) > _STIFF_N:
+                t_old = times.pop(0)
+                if t - t_old < _STIFF_N * _STIFF_H:
+                    st["tx"] = t
+                    return -1.0
+        return 1.0
+
+    ev.terminal = True
+    ev.direction = -1.0
+    return ev
+
+
 def integrate(params: dict, t_end: float, *, rtol=1e-10, atol=None,
               method: str = DEFAULT_METHOD):
     """Integrate to t_end; returns (segments, info).  See ``solve``.
@@ -527,7 +569,7 @@ def integrate(params: dict, t_end: float, *, rtol=1e-10, atol=None,
     info: n_events, events [(t, name)], n_segments, nfev, retries (steps
     redone with a smaller max_step because a surface was crossed twice
     inside one step), nudges (zero-progress escapes; should be 0),
-    radicand_negative."""
+    stiff_switches (DOP853 -> Radau windows), radicand_negative."""
     p = _Par(params)
     t_end = float(t_end)
     if not t_end > 0.0:
@@ -540,33 +582,41 @@ def integrate(params: dict, t_end: float, *, rtol=1e-10, atol=None,
     mode = _initial_mode(p, pieces[0][2], pieces[0][3])
     segments = []
     info = {"n_events": 0, "events": [], "n_segments": 0, "nfev": 0,
-            "radicand_negative": bool(mode[2]), "nudges": 0, "retries": 0}
+            "radicand_negative": bool(mode[2]), "nudges": 0, "retries": 0,
+            "stiff_switches": 0}
     zero_progress = 0
     max_step = np.inf
-    refine = (method == "DOP853") and _RK_A is not None
+    stiff_until = -np.inf
     for (ta, tb, Xa, rate) in pieces:
         mode = _reconcile(p, mode, t, y, Xa, ta, rate)
         while t < tb:
             if len(segments) >= _MAX_SEGMENTS:
                 raise RuntimeError("too many segments: switching loop?")
-            rhs, jac, rhs_vec = _make_rhs(p, mode, Xa, ta, rate)
+            # method of this run: the requested one, or Radau with the true
+            # Jacobian inside a stiffness window of a DOP853 integration
+            stiff = method == "DOP853" and t < stiff_until
+            meth = "Radau" if stiff else method
+            rhs, jac, rhs_vec = _make_rhs(p, mode, Xa, ta, rate,
+                                          _PJ_STIFF if stiff else _PJ)
+            refine = meth == "DOP853" and _RK_A is not None
             fvec = rhs_vec if refine else None
-            if tb - t <= 1e-14 * max(1.0, abs(tb)):
+            t_stop = min(tb, stiff_until) if stiff else tb
+            if t_stop - t <= 1e-14 * max(1.0, abs(t_stop)):
                 # remainder of ~1 ulp (an event on a piece end): one Euler
                 # step, far below any tolerance
-                y = y + (tb - t) * rhs(t, y)
-                segments.append(_Segment(t, tb, None, y.copy()))
-                t = tb
-                break
+                y = y + (t_stop - t) * rhs(t, y)
+                segments.append(_Segment(t, t_stop, None, y.copy()))
+                t = t_stop
+                continue
             kw = {"max_step": max_step} if np.isfinite(max_step) else {}
-            if method in _JAC_METHODS:
+            if meth in _JAC_METHODS:
                 kw["jac"] = jac
             if zero_progress >= _MAX_ZERO_PROGRESS:
                 # pathological grazing: a tiny step with no events, then
                 # re-read every branch from the state (never reached in the
                 # tests; counted in info["nudges"]).
-                h = min(1e-12 * max(1.0, abs(t)), tb - t)
-                sol = solve_ivp(rhs, (t, t + h), y, method=method, rtol=rtol,
+                h = min(1e-12 * max(1.0, abs(t)), t_stop - t)
+                sol = solve_ivp(rhs, (t, t + h), y, method=meth, rtol=rtol,
                                 atol=atol, dense_output=True, **kw)
                 segments.append(_Segment(t, t + h, sol.sol, sol.y[:, -1].copy()))
                 t, y = t + h, sol.y[:, -1].copy()
@@ -575,7 +625,10 @@ def integrate(params: dict, t_end: float, *, rtol=1e-10, atol=None,
                 zero_progress = 0
                 continue
             evs, names = _make_events(p, mode, Xa, ta, rate, t)
-            sol = solve_ivp(rhs, (t, tb), y, method=method, rtol=rtol, atol=atol,
+            if meth == "DOP853" and method == "DOP853":
+                evs.append(_make_stiffness_monitor(t))
+                names.append("stiff")
+            sol = solve_ivp(rhs, (t, t_stop), y, method=meth, rtol=rtol, atol=atol,
                             events=evs, dense_output=True, **kw)
             if not sol.success:
                 raise RuntimeError(f"solve_ivp failed at t={t}: {sol.message}")
@@ -600,33 +653,44 @@ def integrate(params: dict, t_end: float, *, rtol=1e-10, atol=None,
                     raise RuntimeError(f"cannot resolve a grazing switch at t={t}")
                 continue
             max_step = np.inf
-            if sol.status == 1:
-                fired = [i for i, te in enumerate(sol.t_events) if len(te)]
-                i = fired[0]
-                te = float(sol.t_events[i][-1])
-                if refine:
-                    ye = _refined(sol.sol, fvec, [te])[:, 0]
-                else:
-                    ye = np.array(sol.y_events[i][-1], dtype=float)
-                zero_progress = (zero_progress + 1
-                                 if te <= t + 2 * _MASK * max(1.0, abs(t)) else 0)
-                segments.append(_Segment(t, te, sol.sol, ye, fvec))
-                name = names[i]
-                mode = _apply(p, mode, name, float(ye[2]))
-                info["n_events"] += 1
-                info["events"].append((te, name))
-                if mode[2]:
-                    info["radicand_negative"] = True
-                t, y = te, ye
-                mode = _reconcile(p, mode, t, y, Xa, ta, rate,
-                                  skip=(name, _counterpart(name)))
-                if mode[2]:
-                    info["radicand_negative"] = True
-            else:
+            if sol.status != 1:
                 y = sol.y[:, -1].copy()
-                segments.append(_Segment(t, tb, sol.sol, y, fvec))
-                t = tb
+                segments.append(_Segment(t, t_stop, sol.sol, y, fvec))
+                t = t_stop
                 zero_progress = 0
+                continue
+            fired = [k for k, tk in enumerate(sol.t_events) if len(tk)]
+            i = fired[0]
+            te = float(sol.t_events[i][-1])
+            if refine:
+                ye = _refined(sol.sol, fvec, [te])[:, 0]
+            else:
+                ye = np.array(sol.y_events[i][-1], dtype=float)
+            segments.append(_Segment(t, te, sol.sol, ye, fvec))
+            name = names[i]
+            if name == "stiff":
+                t, y = te, ye
+                stiff_until = te + _STIFF_WINDOW
+                info["stiff_switches"] += 1
+                zero_progress = 0
+                continue
+            zero_progress = (zero_progress + 1
+                             if te <= t + 2 * _MASK * max(1.0, abs(t)) else 0)
+            if name in ("sp", "cav"):
+                # the restart sits on a sqrt point (P_L = 0 or radicand = 0),
+                # where a Radau run with the true (infinite) Jacobian would
+                # filter away its own error estimate: back to DOP853
+                stiff_until = -np.inf
+            mode = _apply(p, mode, name, float(ye[2]))
+            info["n_events"] += 1
+            info["events"].append((te, name))
+            if mode[2]:
+                info["radicand_negative"] = True
+            t, y = te, ye
+            mode = _reconcile(p, mode, t, y, Xa, ta, rate,
+                              skip=(name, _counterpart(name)))
+            if mode[2]:
+                info["radicand_negative"] = True
         t = tb
     info["n_segments"] = len(segments)
     return segments, info
