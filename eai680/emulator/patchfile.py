@@ -168,17 +168,24 @@ def _strip_comment(raw: str):
     return raw[:i], raw[i + 1:].strip()
 
 
-def read_text(path: str) -> str:
-    """Read a patch file as text; a missing, binary or huge file is a UsageError."""
+def read_bytes(path: str, limit: int, what: str) -> bytes:
+    """Read at most ``limit`` bytes of a user's file; a missing or unreadable file, or a
+    directory, is a UsageError naming the file and what was expected (``what``)."""
     try:
         with open(path, "rb") as fh:
-            data = fh.read(MAX_PATCH_BYTES + 1)
+            data = fh.read(limit + 1)
     except FileNotFoundError:
         raise UsageError(f"{path}: no such file") from None
     except IsADirectoryError:
-        raise UsageError(f"{path}: is a directory, expected a patch file") from None
+        raise UsageError(f"{path}: is a directory, expected {what}") from None
     except OSError as exc:
         raise UsageError(f"{path}: cannot read: {exc.strerror}") from None
+    return data
+
+
+def read_text(path: str) -> str:
+    """Read a patch file as text; a missing, binary or huge file is a UsageError."""
+    data = read_bytes(path, MAX_PATCH_BYTES, "a patch file")
     if len(data) > MAX_PATCH_BYTES:
         raise UsageError(f"{path}: larger than {MAX_PATCH_BYTES} bytes, not a patch file")
     if b"\x00" in data:

@@ -22,7 +22,7 @@ from ..blocks.base import Conn, ExprField, Label, LogicRef
 from ..errors import UsageError
 from .compile import POT_POOR_ACCURACY
 from .expr import ExprError
-from .patchfile import Patch
+from .patchfile import Patch, read_bytes
 from .resolve import resolve
 
 SETTING_DECIMALS = 4          # the 680's pot dials read 4 decimals (docs/EAI680.md)
@@ -244,15 +244,7 @@ def read_sheet(path: str) -> list:
     other columns are ignored, as are blank lines and lines starting with '#'. A blank
     setting is kept as None (reported as missing, not as unreadable).
     """
-    try:
-        with open(path, "rb") as fh:
-            data = fh.read(2_000_001)
-    except FileNotFoundError:
-        raise UsageError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise UsageError(f"{path}: is a directory, expected a CSV sheet") from None
-    except OSError as exc:
-        raise UsageError(f"{path}: cannot read: {exc.strerror}") from None
+    data = read_bytes(path, 2_000_000, "a CSV sheet")
     if len(data) > 2_000_000 or b"\x00" in data:
         raise UsageError(f"{path}:1: not a CSV text file")
     try:

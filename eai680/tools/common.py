@@ -39,3 +39,10 @@ def guarded(fn, args) -> int:
         except OSError:
             pass
         return EXIT_OK
+
+
+def add_case_arguments(p) -> None:
+    """--case and --set, as run, pots and static take them."""
+    p.add_argument("--case", help="named case (default: the patch's default_case)")
+    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                   help="set a parameter, pot id or machine setting (repeatable)")

@@ -7,16 +7,14 @@ from ..emulator import report
 from ..emulator.api import compile_patch, load, run
 from ..emulator.compile import compile_patch as compile_case
 from ..emulator.resolve import default_case
-from .common import EXIT_BAD_INPUT, EXIT_OK, EXIT_OVERLOAD, print_diagnostics
+from .common import EXIT_BAD_INPUT, EXIT_OK, EXIT_OVERLOAD, print_diagnostics, add_case_arguments
 from ..errors import PatchErrors, UsageError
 
 
 def add_parsers(sub):
     p = sub.add_parser("run", help="run a patch and write trace.csv and overloads.csv")
     p.add_argument("patch")
-    p.add_argument("--case", help="named case (default: the patch's default_case)")
-    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
-                   help="set a parameter, pot id or machine setting (repeatable)")
+    add_case_arguments(p)
     p.add_argument("--until", type=float, help="run length, problem seconds")
     p.add_argument("--out", default="out", help="output folder (default: out)")
     p.add_argument("--strict", action="store_true", help="exit 3 when anything overloaded")

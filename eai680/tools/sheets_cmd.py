@@ -13,16 +13,14 @@ from ..emulator.api import load
 from ..emulator.compile import compile_patch
 from ..emulator.resolve import default_case, parse_overrides
 from ..errors import RunFault, UsageError
-from .common import EXIT_FINDINGS, EXIT_OK
+from .common import EXIT_FINDINGS, EXIT_OK, add_case_arguments
 
 
 def add_parsers(sub):
     p = sub.add_parser("pots", help="print the pot assignment sheet (or --amplifiers), or "
                                     "--verify a prepared sheet")
     p.add_argument("patch")
-    p.add_argument("--case", help="named case (default: the patch's default_case)")
-    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
-                   help="set a parameter, pot id or machine setting (repeatable)")
+    add_case_arguments(p)
     p.add_argument("--format", choices=("text", "csv", "md"), default="text",
                    help="output format (default: text)")
     p.add_argument("--amplifiers", action="store_true",

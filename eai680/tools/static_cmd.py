@@ -12,16 +12,14 @@ from ..emulator import static
 from ..emulator.api import load
 from ..emulator.compile import compile_patch
 from ..emulator.resolve import parse_overrides
-from .common import EXIT_FINDINGS, EXIT_OK
+from .common import EXIT_FINDINGS, EXIT_OK, add_case_arguments
 
 
 def add_parsers(sub):
     p = sub.add_parser("static", help="static check: integrators held, every output and "
                                       "integrator input compared with the unscaled equations")
     p.add_argument("patch")
-    p.add_argument("--case", help="named case (default: the patch's default_case)")
-    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
-                   help="set a parameter, pot id or machine setting (repeatable)")
+    add_case_arguments(p)
     p.add_argument("--ic", action="append", default=[], metavar="NAME=VALUE",
                    help="hold an integrator at a test value: an integrator id in MU "
                         "(A035=0.25) or the label of one in problem units (Ydot_c=1.2)")
