@@ -8,7 +8,7 @@ LogicRef, Expr); nothing is evaluated until compile time.
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from ..emulator.expr import Expr, ExprError, parse_expr
 

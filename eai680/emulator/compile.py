@@ -19,14 +19,13 @@ import numpy as np
 
 from ..blocks import KINDS
 from ..blocks.base import IC_SIGN, REFERENCES, Conn, ExprField, Label
-from ..blocks.stamps import ONE, raw_row, surfaces
+from ..blocks.stamps import ONE, surfaces
 from ..errors import Diagnostic, PatchErrors
 from .expr import ExprError
 from .patchfile import Patch
 from .resolve import Values, resolve
 
 POT_POOR_ACCURACY = 0.01  # below this a pot setting loses relative accuracy (warning)
-FEEDBACK_FORMS = ("pot", "sqrt", "div")
 
 
 @dataclass
@@ -492,7 +491,6 @@ class _Compiler:
                 for name, off in (("hi", -clip), ("lo", clip)):
                     el.surf[name] = len(surfs)
                     surfs.append(Surface(el.id, name, row, off, off))
-        n_int = 0
         ints = [e for e in els.values() if e.kind.keyword == "int"]
         if clip > 0:
             for i, el in enumerate(ints):

@@ -17,7 +17,7 @@ plain data structure (``Patch.to_dict()``) that other tools can read.
 from __future__ import annotations
 
 import re
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 
 from ..blocks import KINDS
 from ..blocks.base import ID_RE, FieldParseError, parse_field

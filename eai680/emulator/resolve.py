@@ -8,7 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from ..errors import Diagnostic, UsageError
-from .expr import Expr, ExprError, evaluate_all, parse_expr
+from .expr import ExprError, evaluate_all, parse_expr
 from .patchfile import MACHINE_KEYS, NAME_RE, Patch
 
 #: Machine settings and their defaults. Those marked "assumed" in docs/EAI680.md are

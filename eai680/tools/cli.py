@@ -19,10 +19,6 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-class _Parser(argparse.ArgumentParser):
-    pass
-
-
 def main(argv=None) -> int:
     ap = build_parser()
     try:

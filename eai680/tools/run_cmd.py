@@ -4,10 +4,10 @@ from __future__ import annotations
 import sys
 
 from ..emulator import report
-from ..emulator.api import compile_patch, load, run
+from ..emulator.api import load, run
 from ..emulator.compile import compile_patch as compile_case
 from ..emulator.resolve import default_case
-from .common import EXIT_BAD_INPUT, EXIT_OK, EXIT_OVERLOAD, print_diagnostics, add_case_arguments
+from .common import EXIT_BAD_INPUT, EXIT_OK, EXIT_OVERLOAD, add_case_arguments
 from ..errors import PatchErrors, UsageError
 
 
