@@ -58,15 +58,17 @@ Methods.  Default DOP853 (explicit, order 8).  Its dense output is ~10x less
 accurate than its step points, so every sample and every restart state is
 computed by one fresh DOP853 step from the start of the accepted step that
 contains it (see ``_refined``): samples are then as accurate as step points
-and independent of which other samples were requested.  "Radau" (analytic
-Jacobian, |P_L| and radicand floored at 1e-2 psi in the Jacobian) and
-"LSODA" are available as cross-checks.  Measured at rtol = 1e-10 against
-DOP853 at rtol = 1e-13, on the Appendix C and Section 4.1 sets and ~50
-variants (step, triangle, retraction, overlap, no load, radicand < 0):
-DOP853 <= ~1e-8 (typ. 1e-9) of each trace's range, Radau ~1e-10..1e-8,
-LSODA ~1e-9..3e-8; DOP853 is also the fastest except in near-zero-pressure
-creeping (no load), where the sqrt term is locally stiff and Radau is
-10-30x slower still.
+and independent of which other samples were requested.  Where P_L creeps
+at ~0 psi (closed valve, no load, large hole) or sits at P_s, the sqrt
+terms make the P_L equation stiff; a monitor then hands the next 50 ms to
+Radau with the true Jacobian (see ``_make_stiffness_monitor``).
+method="Radau" (analytic Jacobian, |P_L| and the radicand floored at
+1e-2 psi in it) and method="LSODA" are cross-checks; both can be very slow
+in the creeping regime.  Measured at rtol = 1e-10 against DOP853 at
+rtol = 1e-13 on the Appendix C and Section 4.1 sets and ~200 variants
+(step, triangle, retraction, overlap, no load, radicand < 0, unstable
+limit cycles): DOP853 <= ~1e-8 (typ. 1e-9) of each trace's range, Radau
+~1e-10..6e-8, LSODA ~1e-9..3e-8 (worse in creeping).
 """
 
 from __future__ import annotations

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from .physics import linkage_input, solve
+from . import physics
+from .physics import integrate, linkage_input, solve
 
 # Appendix C parameter list (m = .065, G_a = .05, F1 = 17, F2 = 155.5, omega = 10)
 APPC = dict(A=1.0, A_h=3.25e-5, B=0.20, C_d=0.61, F1=17.0, F2=155.5, G_a=0.05,
@@ -147,6 +148,20 @@ def test_methods_agree_overlap_retraction():
     for k in STATES:
         assert rel(a[k], b[k]) < 1e-7, k
     assert np.min(a["P_L"]) < 0 < np.max(a["P_L"])      # P_L = 0 really is crossed
+
+
+def test_stiffness_windows_change_nothing(monkeypatch):
+    """The DOP853 -> Radau (true Jacobian) windows, meant for P_L creeping at
+    ~0 psi, forced here on every run after 50 steps: same answer."""
+    t = np.linspace(0.0, 0.5, 201)
+    a = solve(APPC, 0.5, t)
+    monkeypatch.setattr(physics, "_STIFF_N", 50)
+    monkeypatch.setattr(physics, "_STIFF_H", 1.0)
+    monkeypatch.setattr(physics, "_STIFF_WINDOW", 0.02)
+    b = solve(APPC, 0.5, t)
+    assert integrate(APPC, 0.5)[1]["stiff_switches"] >= 5
+    for k in STATES:
+        assert rel(a[k], b[k]) < 1e-7, k
 
 
 def test_tolerance_convergence_section_41():
