@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 import eai680
-from eai680.tools import figures, plot, reproduce_cmd
-from eai680.tools.figures import ALL_FIGURES, FIGURES, PARAMETERS, QUANTITIES
+from eai680.thesis import figures, measure, plot, table
+from eai680.thesis.figures import ALL_FIGURES, FIGURES, PARAMETERS, QUANTITIES
 
 PATCH = "patches/copying_system.patch"
 
@@ -75,10 +75,10 @@ def test_every_measure_refers_to_runs_the_figures_make():
 def test_first_crossing_is_interpolated_and_extrema_found():
     t = np.linspace(0, 1, 11)
     y = t.copy()
-    assert reproduce_cmd._first(t, y, 0.25) == pytest.approx(0.25)
-    assert math.isnan(reproduce_cmd._first(t, y, 2.0))
+    assert measure._first(t, y, 0.25) == pytest.approx(0.25)
+    assert math.isnan(measure._first(t, y, 2.0))
     y = np.sin(2 * np.pi * np.linspace(0, 1, 401))
-    maxima, minima = reproduce_cmd._extrema(None, y)
+    maxima, minima = measure._extrema(None, y)
     assert maxima == [100] and minima == [300]
 
 
@@ -90,14 +90,14 @@ def test_reproduce_writes_a_computed_table(cli, tmp_path):
     assert "[1/7] Fig 4-6(a) e_o=0 ... " in stderr and "[7/7] Fig 4-12(e)" in stderr
     with open(out / "comparison.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
-    assert tuple(rows[0]) == reproduce_cmd.CSV_COLUMNS
+    assert tuple(rows[0]) == table.CSV_COLUMNS
     assert rows and all(math.isfinite(float(r["emulated"])) for r in rows)
     by_name = {r["quantity"]: r for r in rows}
     assert set(r["figure"].split("(")[0].split()[0] for r in rows) <= {"4-6", "4-12"}
     # the 4-12(d) final error is what a direct run of the patch gives
     row = by_name["final average displacement error, 1500 psi"]
     r = eai680.run(PATCH, case="step-A", set={"A_h": 0})
-    tail = r.t >= r.t[-1] - reproduce_cmd.TAIL - 1e-12
+    tail = r.t >= r.t[-1] - measure.TAIL - 1e-12
     direct = float(np.mean((r.trace("X_c") - r.trace("Y_c"))[tail]))
     assert float(row["emulated"]) == pytest.approx(direct, rel=1e-5)
     assert float(row["thesis"]) == 0.008

@@ -8,7 +8,7 @@ readings of our own. A reading the thesis does not print is marked ``inferred`` 
 reason next to it.
 
 The comparison rows (QUANTITIES) say what to measure, on which runs, with which
-definition; reproduce_cmd.py evaluates them on the runs, so every emulated value is
+definition; measure.py evaluates them on the runs, so every emulated value is
 computed, never typed in. A measure is a small tuple tree built by the helpers below,
 e.g. ``pct(peak("4-7a", "e"), peak("4-2a", "e"))``.
 """
