@@ -7,8 +7,9 @@ time):
   1. one circuit evaluation of the compiled form (per-level matrices + vectorised
      nonlinear kinds) against a walk of the diagram in Python, element by element, with
      the same latched regime (what block-diagram simulators do per evaluation);
-  2. a whole run of the emulator against scipy's LSODA on the unscaled equations of
-     tests/reference/physics.py (if scipy is installed).
+  2. a whole run of the emulator against the independent scipy solution of the unscaled
+     equations in tests/reference/physics.py (DOP853 with every kink located; needs
+     scipy), at the same rtol 1e-8.
 The machine is shared and noisy: read the ratios, not the absolute times; each figure
 is the median of --repeat runs.
 """
@@ -100,7 +101,7 @@ def main(argv=None):
         sys.path.insert(0, os.path.join(os.path.dirname(HERE), "tests"))
         from reference import physics
     except Exception as exc:  # scipy missing, or the reference not importable
-        print(f"  (no LSODA comparison: {exc})")
+        print(f"  (no reference comparison: {exc})")
         return 0
     p = dict(model.values.params)
     t_eval = res.t
