@@ -217,9 +217,6 @@ def test_comparator_logic_drives_reset(run_text):
     assert_allclose(r.mu("A002"), np.where(T < 0.33, 0.2, 0.2 + T - 0.33), rtol=0, atol=1e-12)
 
 
-@pytest.mark.xfail(strict=True, reason="solver.simulate sets a resetting integrator to -ic once, "
-                   "at the reset event, and then freezes it (opmask 0); in IC the output should "
-                   "keep following minus its IC input")
 def test_integrator_in_reset_follows_a_varying_ic_input(run_text):
     r = run_text(patch(HOLD_RESET + "A001 int in=-1 ic=A090 reset=C02\n", sample=0.05))
     T = r.T

@@ -155,3 +155,25 @@ A001 int in=S01 label=[x/1]
     assert o.first_T == pytest.approx(1.0, abs=1e-9)
     assert o.peak_MU == pytest.approx(1.1, abs=1e-9)
     assert o.time_over == pytest.approx(2.1 - 1.0, abs=1e-9)
+
+
+def test_integrator_in_ic_tracks_a_varying_ic_input_and_leaves_from_it(tmp_path):
+    """In IC the output is minus the IC input at every instant (a static mode=IC
+    integrator follows a ramp); when reset logic releases it, it integrates on from the
+    value it held (A002 tracks -T until C01 turns true at T = 0.33, then rises at 1/s)."""
+    text = """
+[machine]
+until = 1
+sample = 0.01
+[elements]
+A090 int in=-1 label=[ramp/1]
+A001 int in=+1 ic=A090 mode=IC label=[held/1]
+P001 pot in=-1 k=0.33
+C01  cmp a=A090 b=P001
+A002 int in=-1 ic=A090 reset=!C01 label=[released/1]
+"""
+    r = eai680.run(_write(tmp_path, text))
+    T = r.T
+    np.testing.assert_allclose(r.trace("held"), -T, rtol=0, atol=1e-12)
+    expect = np.where(T < 0.33, -T, -0.33 + (T - 0.33))
+    np.testing.assert_allclose(r.trace("released"), expect, rtol=0, atol=1e-12)

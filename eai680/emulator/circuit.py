@@ -43,6 +43,15 @@ class Circuit:
             for key, els in nl.items():
                 nlg.append((key, self._group(key, els)))
             self.groups.append((lin, lin_idx, nlg))
+        # integrators whose output follows minus their IC input while in IC, per level
+        self.track = {}
+        for i, el in enumerate(model.integrators):
+            if el.p.get("track"):
+                self.track.setdefault(el.level, []).append((i, el.sig, el.p["ic_sig"],
+                                                            el.p["ic_sign"]))
+        self.track = {L: tuple(np.array(col) for col in zip(*rows))
+                      for L, rows in self.track.items()}
+        self.ic_active = np.zeros(len(model.integrators), dtype=bool)
         self.bits = None
         self.KT = None
         self.DT = np.ascontiguousarray(self.D.T)
@@ -125,6 +134,7 @@ class Circuit:
                 if (bits[el.surf["hi"]] and rd) or (not bits[el.surf["lo"]] and not rd):
                     op[i] = False
         self.opmask = op.astype(float)
+        self.ic_active = self.resetting()
 
     def resetting(self):
         """Integrators held in IC by logic or by their static mode (bool array)."""
@@ -153,7 +163,7 @@ class Circuit:
         else:
             y[ONE] = 1.0
             y[self.int_sig] = x
-        for (lin, lin_idx, nlg), KT in zip(self.groups, self.KT):
+        for level, ((lin, lin_idx, nlg), KT) in enumerate(zip(self.groups, self.KT)):
             if KT is not None:
                 y[(E, lin_idx) if batched else lin_idx] = y @ KT
             for key, g in nlg:
@@ -179,6 +189,13 @@ class Circuit:
                     raw = np.where(self.bits[g["hi"]], g["clip"],
                                    np.where(~self.bits[g["lo"]], -g["clip"], raw))
                 y[key_idx] = raw
+            if level in self.track:
+                ints, sig, ic, sign = self.track[level]
+                on = self.ic_active[ints]
+                if on.any():
+                    at = (E, sig) if batched else sig
+                    src = y[..., ic] if batched else y[ic]
+                    y[at] = np.where(on, -sign * src, y[at])
         return y, aux
 
     def deriv(self, x):

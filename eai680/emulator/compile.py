@@ -395,11 +395,18 @@ class _Compiler:
                     self.err(el.decl.loc.line, lab.col, f"{el.id} label {lab.text}: {exc}")
 
     # ------------------------------------------------------------- ordering
+    @staticmethod
+    def _tracks(el):
+        """An integrator that can be in IC with a signal (not a reference) as IC input:
+        while in IC its output follows minus that input, so it is placed after it."""
+        return (el.kind.keyword == "int" and el.p.get("ic_sig") not in (None, ONE)
+                and (el.p.get("mode") == "IC" or "reset" in el.p))
+
     def _deps(self, el):
         """Signals this element's output depends on algebraically (this instant)."""
         k = el.kind.keyword
         if k == "int":
-            return []
+            return [el.p["ic_sig"]] if self._tracks(el) else []
         deps = [s for s, _ in el.ins]
         if k == "switch" and el.p.get("alt") is not None:
             deps.append(el.p["alt"])
@@ -423,7 +430,7 @@ class _Compiler:
             state[el.id] = "busy"
             for s in self._deps(el):
                 dep = by_sig.get(s)
-                if dep is not None and dep.kind.keyword != "int":
+                if dep is not None and (dep.kind.keyword != "int" or self._tracks(dep)):
                     visit(dep, stack + [el.id])
             state[el.id] = "done"
             order.append(el)
@@ -448,16 +455,20 @@ class _Compiler:
         lev = {}
         for el in order:
             L = 0
-            if el.kind.keyword == "int":
+            if el.kind.keyword == "int" and not self._tracks(el):
                 lev[el.id] = 0
                 continue
             for s in self._deps(el):
                 dep = by_sig.get(s)
-                if dep is None or dep.kind.keyword == "int":
+                if dep is None or (dep.kind.keyword == "int" and not self._tracks(dep)):
                     continue
-                L = max(L, lev[dep.id] + (0 if dep.linear else 1))
+                # a tracking integrator is set at the end of its level: read it one later
+                after = 1 if (not dep.linear or self._tracks(dep)) else 0
+                L = max(L, lev[dep.id] + after)
             lev[el.id] = L
             el.level = L
+            if el.kind.keyword == "int":
+                el.p["track"] = True
         nlev = max(lev.values(), default=0) + 1
         levels = [([], {}) for _ in range(nlev)]
         for el in order:

@@ -303,12 +303,17 @@ class _Stepper:
             if not flip.any():
                 return
             was_reset = circ.resetting()
+            y_before = ye
             for j in np.flatnonzero(flip):
                 s = model.surfaces[j]
                 self.events.append((self.T, s.owner, s.name, not bool(self.bits[j])))
             self.bits = self.bits ^ flip
             circ.set_bits(self.bits)
-            newly = circ.resetting() & ~was_reset
+            now_reset = circ.resetting()
+            for i in np.flatnonzero(was_reset & ~now_reset):
+                # leaving IC: the integrator starts from the value its output held
+                self.x[i] = y_before[model.integrators[i].sig]
+            newly = now_reset & ~was_reset
             if newly.any():
                 ye = circ.deriv(self.x)[1]
                 for i in np.flatnonzero(newly):
