@@ -258,3 +258,12 @@ def test_amplifier_sheet(patches_dir, cli):
     assert rc == 0 and out.startswith(",".join(sheets.AMP_COLUMNS))
     rc, out, _ = cli("pots", patches_dir / "copying_system.patch", "--amplifiers", "--no-run")
     assert rc == 0 and "not run" in out
+
+
+def test_fig_a3_1_overlap_pots_read_five_hundredths():
+    """App. C: "Pot settings given in Figure A3-1 are for a spool overlap of .001 inches":
+    .001 in of [e/.020] is .05 MU on pots 031 (from -1) and 038 (from +1)."""
+    import eai680
+    model = eai680.compile_patch("patches/copying_system.patch", case="appendix-c-overlap")
+    for pot in ("P031", "P038"):
+        assert round(model.elements[pot].p["k"], 4) == 0.05
