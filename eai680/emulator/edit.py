@@ -19,7 +19,6 @@ import ast
 import fcntl
 import os
 import re
-import tempfile
 from contextlib import contextmanager
 from dataclasses import dataclass
 
@@ -27,6 +26,7 @@ from ..blocks.base import Choice, Conn, ExprField, Label, LogicRef, Points
 from ..errors import Diagnostic, PatchErrors, UsageError
 from .compile import compile_patch
 from .expr import Expr, ExprError, parse_expr
+from .files import atomic_write
 from .patchfile import _FIELD_SPLIT, MACHINE_KEYS, NAME_RE, Patch, parse_text, read_text
 
 LOCK_PREFIX, LOCK_SUFFIX = ".", ".lock"   # lock file: .NAME.patch.lock beside the patch
@@ -87,36 +87,6 @@ def patch_lock(path: str):
         os.close(fd)
 
 
-def atomic_write(path: str, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file and os.replace, keeping its mode."""
-    real = os.path.realpath(path)
-    d = os.path.dirname(real)
-    try:
-        mode = os.stat(real).st_mode & 0o7777
-    except FileNotFoundError:
-        mode = 0o644
-    try:
-        fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-", suffix="-" + os.path.basename(real))
-    except OSError as exc:
-        raise UsageError(f"{path}: cannot write in {d}: {exc.strerror}") from None
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp, mode)
-        os.replace(tmp, real)
-    except OSError as exc:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise UsageError(f"{path}: cannot write: {exc.strerror}; file left unchanged") from None
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-# ------------------------------------------------------------------ editing
 def parse_items(items) -> list:
     """``["m=0.1", "P021=0.5"]`` -> [(name, value text)]; a bad item is a UsageError."""
     out, seen = [], set()

@@ -23,6 +23,7 @@ from ..blocks import KINDS
 from ..blocks.base import ID_RE, FieldParseError, parse_field
 from ..errors import Diagnostic, PatchErrors, UsageError
 from .expr import Expr, ExprError, parse_expr
+from .files import read_bytes
 
 MAX_PATCH_BYTES = 2_000_000  # far above any hand-written patch; refuse junk early
 NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
@@ -166,21 +167,6 @@ def _strip_comment(raw: str):
     if i < 0:
         return raw, ""
     return raw[:i], raw[i + 1:].strip()
-
-
-def read_bytes(path: str, limit: int, what: str) -> bytes:
-    """Read at most ``limit`` bytes of a user's file; a missing or unreadable file, or a
-    directory, is a UsageError naming the file and what was expected (``what``)."""
-    try:
-        with open(path, "rb") as fh:
-            data = fh.read(limit + 1)
-    except FileNotFoundError:
-        raise UsageError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise UsageError(f"{path}: is a directory, expected {what}") from None
-    except OSError as exc:
-        raise UsageError(f"{path}: cannot read: {exc.strerror}") from None
-    return data
 
 
 def read_text(path: str) -> str:

@@ -4,7 +4,8 @@ from __future__ import annotations
 import csv
 import io
 import os
-import tempfile
+
+from .files import atomic_write
 
 TRACE_FIXED = ("T", "t")
 OVERLOAD_COLUMNS = ("element", "label", "first_T", "first_t", "peak_MU", "time_over")
@@ -23,21 +24,6 @@ def trace_columns(run):
         names.append(sname)
         cols.append(run.result.Y[:, sig])
     return names, cols
-
-
-def _atomic_write(path: str, text: str) -> None:
-    d = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-", suffix=os.path.basename(path))
-    try:
-        with os.fdopen(fd, "w", newline="") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def trace_csv(run) -> str:
@@ -64,8 +50,8 @@ def write_run(run, out_dir: str) -> tuple[str, str]:
     os.makedirs(out_dir, exist_ok=True)
     tp = os.path.join(out_dir, "trace.csv")
     op = os.path.join(out_dir, "overloads.csv")
-    _atomic_write(tp, trace_csv(run))
-    _atomic_write(op, overloads_csv(run))
+    atomic_write(tp, trace_csv(run))
+    atomic_write(op, overloads_csv(run))
     return tp, op
 
 

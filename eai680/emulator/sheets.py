@@ -22,7 +22,8 @@ from ..blocks.base import Conn, ExprField, Label, LogicRef
 from ..errors import UsageError
 from .compile import POT_POOR_ACCURACY
 from .expr import ExprError
-from .patchfile import Patch, read_bytes
+from .files import read_bytes
+from .patchfile import Patch
 from .resolve import resolve
 
 SETTING_DECIMALS = 4          # the 680's pot dials read 4 decimals (docs/EAI680.md)

@@ -24,7 +24,7 @@ import sys
 import time
 
 from ..emulator.api import compile_patch, load, run
-from ..emulator.report import _atomic_write
+from ..emulator.files import atomic_write
 from ..errors import RunFault, UsageError
 from ..thesis import plot
 from ..thesis.figures import ALL_FIGURES, Figure, Variant
@@ -139,11 +139,11 @@ def cmd_reproduce(args) -> int:
         print(f"wrote {len(figs)} plots into {args.out}", file=sys.stderr)
     table = rows(recs)
     csv_path = os.path.join(args.out, "comparison.csv")
-    _atomic_write(csv_path, comparison_csv(table))
+    atomic_write(csv_path, comparison_csv(table))
     md_path = args.table or os.path.join(args.out, "THESIS_COMPARISON.md")
     if os.path.dirname(md_path):
         os.makedirs(os.path.dirname(md_path), exist_ok=True)
-    _atomic_write(md_path, comparison_markdown(table, recs, args.patch, figs))
+    atomic_write(md_path, comparison_markdown(table, recs, args.patch, figs))
     n_ok = sum(1 for r in table if r["agrees"] == "yes")
     n_judged = sum(1 for r in table if r["agrees"])
     print(f"wrote {csv_path} and {md_path}: {len(table)} rows, {n_ok} of {n_judged} "
