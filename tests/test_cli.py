@@ -196,7 +196,8 @@ BAD_PATCHES = [
      "{p}:2:6: unknown element kind 'pott' (expected one of pot, sum, int, hg, mul, abs, dz, "
      "fn, cmp, switch)"),
     ("import", b"[parameters]\na = __import__('os').system('x')\n",
-     "{p}:2:5: "),   # the message is unclear today (see test_parser_errors.py)
+     "{p}:2:5: only plain function calls such as sqrt(x) are allowed (expected one of abs, "
+     "cos, degrees, exp, log, log10, max, min, radians, sgn, sin, sqrt, tan)"),
     ("class", b"[elements]\nP001 pot in=+1 k=().__class__\n",
      "{p}:2:18: attribute access ('.__class__') is not allowed: only numbers, parameter "
      "names, + - * / **, comparisons, 'a if c else b' and simple functions"),
