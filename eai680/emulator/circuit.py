@@ -233,20 +233,23 @@ class Circuit:
         self.set_bits(self.consistent_bits(x))
         return self.signals(x)[0]
 
-    def domain_faults(self, y, tol=DOMAIN_TOL):
-        """Square-root inputs below zero and divisors not below zero: [(id, message)]."""
+    def domain_margins(self, y, sqrt=True):
+        """[(element id, form, value, margin)] for every square-root and division form;
+        margin >= 0 is a fault: a square-root input below -DOMAIN_TOL, a divisor not
+        below zero (the sign for which the real circuit latches up)."""
         out = []
         for _, _, nlg in self.groups:
             for key, g in nlg:
-                if key == "sqrt":
-                    dom = g["c"] * (y @ g["W"].T)
-                    for el, v in zip(g["els"], dom):
-                        if v < -tol:
-                            out.append((el.id, f"square-root form with input {v:.6g} MU "
-                                               "(needs >= 0)"))
+                if key == "sqrt" and sqrt:
+                    dom = g["c"] * (y @ g["WT"])
+                    out += [(el.id, key, v, -v - DOMAIN_TOL) for el, v in zip(g["els"], dom)]
                 elif key == "div":
-                    for el, v in zip(g["els"], y[g["vi"]]):
-                        if not v < 0:
-                            out.append((el.id, f"division form with divisor {v:.6g} MU "
-                                               "(needs < 0)"))
+                    out += [(el.id, key, v, v) for el, v in zip(g["els"], y[g["vi"]])]
         return out
+
+    def domain_faults(self, y, sqrt=True):
+        """The forms of domain_margins that are at fault: [(id, message)]."""
+        msg = {"sqrt": "square-root form with input {:.6g} MU (needs >= 0)",
+               "div": "division form with divisor {:.6g} MU (needs < 0)"}
+        return [(eid, msg[form].format(v)) for eid, form, v, margin
+                in self.domain_margins(y, sqrt) if margin >= 0]

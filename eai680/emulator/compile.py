@@ -21,6 +21,7 @@ from ..blocks import KINDS
 from ..blocks.base import IC_SIGN, REFERENCES, Conn, ExprField, Label
 from ..blocks.stamps import ONE, surfaces
 from ..errors import Diagnostic, PatchErrors
+from .circuit import Circuit
 from .expr import ExprError
 from .patchfile import Patch
 from .resolve import Values, resolve
@@ -516,12 +517,10 @@ class _Compiler:
 
     # ------------------------------------------------------------ initial state
     def _initial_state(self, model):
-        from .circuit import Circuit  # numeric evaluation; compile-time use only here
-
         with np.errstate(all="ignore"):   # a zero divisor is reported below, not warned
-            self._initial_state_quiet(model, Circuit)
+            self._initial_state_quiet(model)
 
-    def _initial_state_quiet(self, model, Circuit):
+    def _initial_state_quiet(self, model):
         circ = Circuit(model)
         x = np.zeros(len(model.integrators))
         for _ in range(3):
@@ -539,10 +538,7 @@ class _Compiler:
                     self.err(el.decl.loc.line, el.decl.field_cols["ic"], f"{el.id} ic: its IC input "
                              "depends on integrator outputs, so the IC is not defined")
         model.x0 = x
-        lenient_sqrt = self.values.machine["sqrt_negative"] == 1
-        for fault in circ.domain_faults(y2):
-            if lenient_sqrt and "square-root" in fault[1]:
-                continue
+        for fault in circ.domain_faults(y2, sqrt=self.values.machine["sqrt_negative"] == 0):
             el = model.elements[fault[0]]
             self.err(el.decl.loc.line, el.decl.loc.col, f"{fault[0]}: {fault[1]} at IC (the real "
                      f"circuit latches up){self.case_tag}")

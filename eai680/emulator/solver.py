@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import RunFault
-from .circuit import DOMAIN_TOL, Circuit
+from .circuit import Circuit
 
 # Dormand-Prince 5(4) tableau (Dormand & Prince 1980), with its 4th-order dense output.
 _C = np.array([0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0])
@@ -184,23 +184,16 @@ class _Stepper:
 
     # ------------------------------------------------------------- faults
     def _violation(self, y):
-        """> 0 where a square-root input is below zero or a divisor is not below zero."""
-        worst = -np.inf
-        for _, _, nlg in self.circ.groups:
-            for key, g in nlg:
-                if key == "sqrt" and self.check_sqrt:
-                    worst = max(worst, float(np.max(-g["c"] * (g["W"] @ y))) - DOMAIN_TOL)
-                elif key == "div":
-                    worst = max(worst, float(np.max(y[g["vi"]])))
-        return worst
+        """Worst domain margin of the square-root and division forms (>= 0: a fault)."""
+        m = [d[3] for d in self.circ.domain_margins(y, self.check_sqrt)]
+        return max(m) if m else -np.inf
 
     def _fault(self, Tn, y):
         bad = ~np.isfinite(y)
         if bad.any():
             j = int(np.argmax(bad))
             raise RunFault(self.names[j], Tn, Tn / self.ts, "output is not a finite number")
-        faults = [f for f in self.circ.domain_faults(y)
-                  if self.check_sqrt or "square-root" not in f[1]]
+        faults = self.circ.domain_faults(y, self.check_sqrt)
         if faults:
             hint = ("; the real circuit latches up (machine setting sqrt_negative=1 makes a "
                     "square root of a negative input output 0)" if "square-root" in faults[0][1]
@@ -211,7 +204,7 @@ class _Stepper:
         """Locate the first instant a square-root or division form leaves its domain."""
         prev = 0.0
         for th, y in zip(thetas, ys):
-            if self._violation(y) > 0:
+            if self._violation(y) >= 0:
                 def fun(u, a=prev, b=th):
                     return self._violation(self.circ.signals(_dense(x, h, K, a + u * (b - a)))[0])
                 u = _locate(fun, False)
