@@ -1,9 +1,10 @@
 """The static check: integrators held, outputs and integrator inputs against the equations.
 
 The copying system's [equations] state the unscaled equation behind each integrator and
-the algebraic variables. At the default IC nearly everything is zero, so the check is
-weak; with test values planted in the integrators, each planted patching error (a wrong
-pot setting, a wrong input gain, a missing inversion) shows in the equation it breaks.
+the algebraic variables. At the IC nearly everything is zero, so a check there is weak;
+the default holds every integrator at a distinct non-zero test value, and each planted
+patching error (a wrong pot setting, a wrong input gain, a missing inversion, a wrong
+source) shows in the equation it breaks, with or without hand-chosen --ic values.
 """
 from __future__ import annotations
 
@@ -30,9 +31,9 @@ def source():
     return (Path(__file__).resolve().parent.parent / "patches" / "copying_system.patch").read_text()
 
 
-def _check(text, ic=TEST_IC, sets=(), tol=static.DEFAULT_TOL):
+def _check(text, ic=TEST_IC, sets=(), tol=static.DEFAULT_TOL, at_ic=False):
     model = compile_patch(parse_text(text, "cs.patch"), CASE, parse_overrides(list(sets)))
-    return static.static_check(model, static.parse_ic(ic), tol)
+    return static.static_check(model, static.parse_ic(ic), tol, at_ic=at_ic)
 
 
 def _failing(res):
@@ -44,8 +45,9 @@ def _replace_once(text, old, new):
     return text.replace(old, new)
 
 
-def test_default_ic_is_trivially_zero(source):
-    res = _check(source, ic=[])
+def test_at_ic_is_nearly_all_zero(source):
+    res = _check(source, ic=[], at_ic=True)
+    assert res.held == "at IC"
     assert not res.failures
     eqs = res.equations
     assert len(eqs) == len(parse_text(source).equations)
@@ -55,8 +57,10 @@ def test_default_ic_is_trivially_zero(source):
     nonzero = {r.label for r in eqs if abs(r.expected) > 1e-12}
     assert nonzero == {"[-F_dyn/s_F]", "d(Ydot_c)/dt", "d(sin_wt)/dt", "[Theta1/s_T1]",
                        "[Theta2/s_T2]", "[gamma2/s_g2]", "[gamma1/s_g1]"}
-    # ... so a wrong P021 (it multiplies P_L, which is 0 at IC) goes unseen
-    assert not _check(source, ic=[], sets=["P021=0.5"]).failures
+    # ... so a wrong P021 (it multiplies P_L, which is 0 at IC) goes unseen there
+    assert not _check(source, ic=[], sets=["P021=0.5"], at_ic=True).failures
+    # and the untested paths are named
+    assert "A030 held at 0: terms through it are not tested" in res.untested
 
 
 def test_clean_patch_agrees_at_test_values(source):
@@ -78,7 +82,10 @@ def test_derivative_conversion_by_hand(source):
     """d(Ydot_c)/dt = (P_L A - B Ydot_c - F_dyn)/m from the thesis numbers, not the patch."""
     res = _check(source)
     r = next(r for r in res.rows if r.element == "A020" and r.quantity == "in")
-    F_dyn = 17 + 155.5 * 1.2                             # F1 + F2 Ydot_c, sin(0) = 0
+    # the oscillator is held at its test value: A046 [-sin_wt/1]
+    sin_wt = -next(r.mu for r in res.rows if r.element == "A046" and r.quantity == "out")
+    assert sin_wt != 0
+    F_dyn = (17 + 155.5 * 1.2) * (1 + 0.05 * sin_wt)     # (F1 + F2 Ydot_c)(1 + eps sin)
     want = (300 * 1 - 0.20 * 1.2 - F_dyn) / 0.065
     assert r.problem == pytest.approx(want, rel=1e-12)
     # rawdot is MU per computer second: d[-Ydot_c/10]/dT = -want/(10 B_s)
@@ -105,8 +112,8 @@ def test_missing_inversion_into_the_valve_is_caught(source):
     bad = _replace_once(source, "P032  pot    in=S032", "P032  pot    in=A030")
     # caught where it is made, at gamma2 (A033), and downstream at Q_L (M03)
     assert _failing(_check(bad)) == {("A033", "[gamma2/s_g2]"), ("M03", "[-Q_L/s_Q]")}
-    # with e > 0 needed: at the default IC e = 0 and the error is invisible
-    assert not _check(bad, ic=[]).failures
+    # with e > 0 needed: at the IC e = 0 and the error is invisible
+    assert not _check(bad, ic=[], at_ic=True).failures
 
 
 def test_missing_inversion_into_the_velocity_is_caught(source):
@@ -185,9 +192,13 @@ d(x)/dt = -a*x
 def test_small_patch_and_equation_errors(write_patch, cli):
     path = write_patch(DECAY)
     model = eai680.compile_patch(path)
-    res = static.static_check(model)
+    res = static.static_check(model, at_ic=True)
     r = next(r for r in res.rows if r.quantity == "in")
     assert r.problem == pytest.approx(-2 * 0.5 * 4) and r.status == "ok"
+    # by default at the first test value, 0.2 + 0.6 frac(golden ratio) of full scale
+    res = static.static_check(model)
+    r = next(r for r in res.rows if r.quantity == "in")
+    assert r.problem == pytest.approx(-2 * (0.2 + 0.6 * 0.6180339887498949) * 4, rel=1e-12)
     # a second output labelled x: read and compared as x (advisory, it agrees here)
     a2 = next(r for r in res.rows if r.element == "A002")
     assert a2.status == "ok" and a2.source == "x of A001"
@@ -211,3 +222,121 @@ def test_equations_from_another_file(write_patch, cli):
     eqs = write_patch("[equations]\nd(x)/dt = -2*a*x\n", "problem.patch")
     rc, out, err = cli("static", path, "--equations", eqs)
     assert rc == 1 and "d(x)/dt = -2*a*x" in out
+
+
+# ------------------------------------------------------------ default test values
+def test_test_values_are_distinct_nonzero_and_legal(source):
+    """The rule of docs/SHEETS_AND_STATIC.md: value i of the fixed sequence, all halved
+    together until nothing overloads (the copying patch needs 2^-3 under Appendix C:
+    [e/.020] is 7.5 times the difference of the X_c and Y_c integrators)."""
+    model = compile_patch(parse_text(source, "cs.patch"), CASE)
+    res = static.static_check(model)
+    seq = static.test_values(len(model.integrators))
+    assert res.held == "at test values, scaled by 2^-3"
+    assert list(res.x) == list(seq / 8)
+    assert len(set(abs(res.x))) == len(res.x) and all(abs(res.x) > 0.01)
+    assert not res.overloaded and not res.failures
+    # 2^-2 would overload (so the halving stops at the first legal state)
+    from eai680.emulator.circuit import Circuit
+    circ = Circuit(model)
+    y = circ.settle(seq / 4)
+    assert max(abs(y[model.amplifiers])) > model.values.machine["overload"]
+
+
+WRONG = {   # planted patching errors: (old text, new text)
+    "wrong pot": ("k=s_Yd*F2/(s_T1*10)", "k=0.6000"),          # P005, should be .5183
+    "wrong gain": ("in=P021:10, P022", "in=P021, P022"),      # P_L into A020
+    "missing inverter": ("P021  pot    in=A031", "P021  pot    in=A030"),
+    "wrong source": ("P028  pot    in=A020", "P028  pot    in=A024"),
+}
+
+
+@pytest.mark.parametrize("what", WRONG)
+def test_planted_errors_are_caught_without_ic(source, what):
+    """No --ic: the default test values alone catch each error (at the IC, all four
+    are invisible: the integrators they read sit at 0)."""
+    bad = _replace_once(source, *WRONG[what])
+    assert _check(bad, ic=[]).failures
+    assert not _check(bad, ic=[], at_ic=True).failures
+
+
+def test_the_issue_reproducer_fails(cli, patches_dir, tmp_path):
+    """`eai680 set` a copy with P005=0.6000, then `eai680 static --case appendix-c`."""
+    copy = tmp_path / "cs.patch"
+    copy.write_text((patches_dir / "copying_system.patch").read_text())
+    assert cli("set", copy, "P005=0.6000")[0] == 0
+    rc, out, err = cli("static", copy, "--case", CASE)
+    assert rc == 1, out
+    assert "DIFFERS: A004 [Theta1/s_T1]" in err
+    assert "integrators held at test values, scaled by 2^-3 (MU): A035=0.0713525" in out
+    rc, out, _ = cli("static", patches_dir / "copying_system.patch", "--case", CASE)
+    assert rc == 0 and "0 of 15 equations disagree" in out
+
+
+MASS_WRONG = {
+    "wrong pot": ("k=c/(10*m*B_s)", "k=0.1"),                  # damping, should be 0.04
+    "wrong gain": ("in=P001:10, P002:10", "in=P001, P002:10"),
+    "missing inverter": ("P002  pot  in=A003", "P002  pot  in=A002"),
+    "wrong source": ("P003  pot  in=A001", "P003  pot  in=P001"),
+}
+
+
+@pytest.mark.parametrize("what", MASS_WRONG)
+def test_planted_errors_in_a_textbook_patch(cli, patches_dir, tmp_path, what):
+    bad = tmp_path / "ms.patch"
+    bad.write_text(_replace_once((patches_dir / "mass_spring.patch").read_text(),
+                                 *MASS_WRONG[what]))
+    rc, out, err = cli("static", bad)
+    assert rc == 1 and "DIFFERS" in err, out
+
+
+@pytest.mark.parametrize("name", ["copying_system", "mass_spring", "bouncing_ball",
+                                  "integrator_chain", "sine_generator", "first_order_decay"])
+def test_correct_patches_agree_at_test_values(patches_dir, name):
+    """Every case of every shipped patch agrees at the default test values to 1e-12 MU
+    (exact arithmetic through two routes: the largest difference measured is 1.1e-15),
+    far inside the default --tol 1e-6."""
+    patch = eai680.load(str(patches_dir / f"{name}.patch"))
+    for case in list(patch.cases) or [None]:
+        res = static.static_check(eai680.compile_patch(patch, case))
+        assert res.held.startswith("at test values") and not res.failures, case
+        assert res.worst.diff_mu < 1e-12 and not res.overloaded
+
+
+SQRT = """
+[elements]
+P001 pot in=-1 k=0.5
+A001 int in=P001 label=[x/1]
+P002 pot in=-1 k={offset}
+A002 sum in=A001, P002
+A003 hg  in=A002 fb=M01 label=[-r/1]
+M01  mul x=A003 y=A003
+[equations]
+r = sqrt({offset} - x)
+d(x)/dt = 0.5
+"""
+
+
+def test_test_values_keep_square_root_inputs_legal(write_patch, cli):
+    """A003 = -sqrt(offset - x). The first test value (+0.571) makes the input negative
+    at offset 0.3: halved once it is 0.3 - 0.285 > 0. At offset 0 no halving helps, so
+    the IC (x = 0) is held and the note says so."""
+    res = static.static_check(eai680.compile_patch(write_patch(SQRT.format(offset=0.3))))
+    assert res.held == "at test values, scaled by 2^-1" and not res.failures
+    assert res.x[0] == pytest.approx((0.2 + 0.6 * 0.6180339887498949) / 2, rel=1e-15)
+    path = write_patch(SQRT.format(offset=0), "zero.patch")
+    res = static.static_check(eai680.compile_patch(path))
+    assert res.held.startswith("at IC: no test values were legal") and list(res.x) == [0.0]
+    assert "A001 held at 0: terms through it are not tested" in res.untested
+    rc, out, _ = cli("static", path)
+    assert rc == 0 and "note: A001 held at 0: terms through it are not tested" in out
+    # an --ic value the user chose is kept even when it is not legal
+    rc, out, err = cli("static", path, "--ic", "x=0.2")
+    assert rc == 1 and "integrators held at --ic" in out
+
+
+def test_switch_and_limiter_inputs_not_passed_are_reported(source):
+    res = _check(source, ic=[])
+    assert ("S032: its input from A030 is not passed at these values (switch position, "
+            "limit or dead zone): not tested") in res.untested
+    assert "P031 is at 0: terms through it are not tested" in res.untested   # e_o = 0
