@@ -340,3 +340,37 @@ def test_switch_and_limiter_inputs_not_passed_are_reported(source):
     assert ("S032: its input from A030 is not passed at these values (switch position, "
             "limit or dead zone): not tested") in res.untested
     assert "P031 is at 0: terms through it are not tested" in res.untested   # e_o = 0
+
+
+# ------------------------------------------------------------ equations as bad input
+def test_check_reports_equation_errors_with_their_place(write_patch, cli):
+    """`eai680 check` looks at [equations] too: every problem of the file, at its place."""
+    path = write_patch(DECAY + "d(z)/dt = 1\nx = s_x*foo\n", "eq.patch")
+    rc, out, err = cli("check", path)
+    assert rc == 2, out
+    assert ("eq.patch:13:1: equation for 'z': 'z' is not an integrator's label of the "
+            "patch, so it cannot be checked") in err
+    assert ("eq.patch:14:9: equation for 'x': unknown name 'foo' (expected a parameter, "
+            "a labelled variable or t)") in err
+    assert "2 errors" in err
+    assert cli("check", write_patch(DECAY, "ok.patch"))[0] == 0
+
+
+def test_unknown_name_in_an_equation_is_bad_input_for_static(write_patch, cli):
+    path = write_patch(DECAY.replace("d(x)/dt = -a*x", "d(x)/dt = -a*xx"), "u.patch")
+    rc, out, err = cli("static", path)
+    assert rc == 2 and "DIFFERS" not in out + err
+    assert err.splitlines()[0] == (f"{path}:12:14: equation for 'x': unknown name 'xx' "
+                                   "(expected a parameter, a labelled variable or t)")
+
+
+def test_summary_names_equations_that_cannot_be_evaluated(write_patch, cli):
+    """One equation agrees, one cannot be evaluated: the summary says so, never
+    "1 of 2 disagree ... largest difference 0 MU"."""
+    path = write_patch(DECAY + "x = sqrt(x)\n", "ne.patch")
+    rc, out, err = cli("static", path, "--ic", "x=-1")
+    assert rc == 1
+    summary = out.strip().splitlines()[-1]
+    assert summary == ("0 of 2 equations disagree beyond 1e-06 MU, 1 cannot be evaluated at "
+                       "the held values; largest difference among those evaluated 0 MU at "
+                       "A001 d(x)/dt")

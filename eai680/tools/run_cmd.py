@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import sys
 
-from ..emulator import report
+from ..emulator import report, static
 from ..emulator.api import load, run
 from ..emulator.compile import compile_patch as compile_case
 from ..emulator.resolve import default_case
@@ -42,7 +42,8 @@ def cmd_run(args) -> int:
 
 
 def check_patch(path: str):
-    """Compile every case of a patch; return (errors, warnings) as Diagnostics, deduplicated."""
+    """Compile every case of a patch and check its [equations]; return the errors and
+    warnings as Diagnostics, deduplicated."""
     patch = load(path)
     # every case, and the configuration a plain `eai680 run` uses when there is no default
     cases = list(patch.cases)
@@ -60,7 +61,7 @@ def check_patch(path: str):
             if key not in seen:
                 seen.add(key)
                 diags.append(d)
-    return diags
+    return diags + static.equation_diagnostics(patch)
 
 
 def cmd_check(args) -> int:
