@@ -242,7 +242,8 @@ def test_amplifier_sheet(patches_dir, cli):
     patch = eai680.load(str(patches_dir / "copying_system.patch"))
     model = compile_patch(patch, "appendix-c")
     r = eai680.run(model)
-    rows = {a.id: a for a in sheets.amplifier_sheet(model, r)}
+    peaks = {e.id: r.peak(e.id) for e in model.elements.values() if e.kind.amplifier}
+    rows = {a.id: a for a in sheets.amplifier_sheet(model, peaks)}
     assert set(rows) == {e.id for e in model.elements.values() if e.kind.amplifier}
     a20 = rows["A020"]
     assert a20.kind == "int" and a20.scaled == "[-Ydot_c/10]"
@@ -267,3 +268,56 @@ def test_fig_a3_1_overlap_pots_read_five_hundredths():
     model = eai680.compile_patch("patches/copying_system.patch", case="appendix-c-overlap")
     for pot in ("P031", "P038"):
         assert round(model.elements[pot].p["k"], 4) == 0.05
+
+
+BROKEN = """
+[elements]
+P001 pot in=A009 k=0.5
+A001 int in=P001 label=[x/1]
+"""
+
+
+@pytest.mark.parametrize("extra", [[], ["--amplifiers"], ["--amplifiers", "--no-run"]])
+def test_a_patch_that_does_not_compile_is_refused(write_patch, cli, extra):
+    """An unknown source: no sheet, the errors and exit 2, as `run` gives."""
+    path = write_patch(BROKEN)
+    rc, out, err = cli("pots", path, *extra)
+    assert rc == 2 and out == ""
+    assert f"{path}:2:13: P001 input: unknown element 'A009'" in err
+
+
+def test_verify_against_a_patch_that_does_not_compile_is_refused(write_patch, cli, tmp_path):
+    sheet = tmp_path / "s.csv"
+    sheet.write_text("pot,setting\nP001,0.5000\n")
+    rc, out, err = cli("pots", write_patch(BROKEN), "--verify", sheet)
+    assert rc == 2 and "unknown element 'A009'" in err
+
+
+def test_sheet_shows_the_setting_the_run_uses(write_patch, cli):
+    """pot_resolution = 0.001 (a 3-decimal dial): the run uses 0.123, not 0.1234; the sheet
+    takes the compiled model's value, so it says 0.1230 too."""
+    path = write_patch("""
+        [machine]
+        pot_resolution = 0.001
+        [elements]
+        P001 pot in=-1 k=0.1234
+        A001 int in=P001 label=[x/1]
+        """)
+    model = compile_patch(eai680.load(path))
+    assert model.elements["P001"].p["k"] == pytest.approx(0.123, abs=1e-15)
+    rows, _ = sheets.pot_sheet(eai680.load(path))
+    assert rows[0].value == model.elements["P001"].p["k"] and rows[0].setting == "0.1230"
+    rc, out, _ = cli("pots", path, "--format", "csv")
+    assert rc == 0 and "P001,0.1234,0.1234,0.123,0.1230," in out
+
+
+def test_an_impossible_pot_is_shown_but_other_errors_are_not(write_patch, cli):
+    """A pot outside 0..1 is the sheet's finding (exit 1, the row flagged); beside an
+    error of another kind the patch is refused (exit 2), the pot's error listed too."""
+    ok = "P001 pot in=-1 k=1.5\nA001 int in=P001:10 label=[x/1]\n"
+    rc, out, err = cli("pots", write_patch("[elements]\n" + ok))
+    assert rc == 1 and "impossible" in out and "1.5000" in out
+    rc, out, err = cli("pots", write_patch("[elements]\n" + ok + "P002 pot in=A009 k=0.5\n",
+                                           "two.patch"))
+    assert rc == 2 and out == ""
+    assert "unknown element 'A009'" in err and "pot P001 setting 1.5 is outside 0..1" in err

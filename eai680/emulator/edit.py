@@ -504,6 +504,9 @@ def settings_diff(pa: Patch, pb: Patch) -> list:
         except UsageError as exc:
             out.append(f"case {c}: settings not compared ({exc})")
             continue
+        except PatchErrors as exc:
+            out.append(f"case {c}: settings not compared ({exc.errors[0]})")
+            continue
         sa, sb = {r.id: r.setting for r in ra}, {r.id: r.setting for r in rb}
         for pid in sorted(set(sa) & set(sb)):
             if sa[pid] != sb[pid]:

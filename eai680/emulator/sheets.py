@@ -1,14 +1,16 @@
 """The potentiometer assignment sheet, the amplifier sheet, and checking a prepared sheet.
 
-The pot sheet is built from the parsed patch and the resolved numbers of one case, not
-from a compiled model: a pot set outside 0..1 makes compile_patch refuse the patch, and
-that is exactly the row a person needs to see. One row per pot: id, the grouping it
-stands for (as written, and with the scale parameters s_* replaced by their numbers, as
-Appendix C writes it), the problem value k, the setting to 4 decimals, the gain of each
-input it feeds, where its input comes from and its output goes, and flags.
+One row per pot: id, the grouping it stands for (as written, and with the scale
+parameters s_* replaced by their numbers, as Appendix C writes it), the value k, the
+setting to 4 decimals, the gain of each input it feeds, where its input comes from and
+its output goes, and flags. The value is the compiled model's (compile evaluates the
+grouping and rounds it to pot_resolution: one home, so the sheet shows what a run
+uses). A patch that does not compile is refused with its errors, except for pots set
+outside 0..1: those are the row a person needs to see, so they are shown, flagged
+``impossible``, with the grouping's value (the run refuses it).
 
 The amplifier sheet needs the compiled model: static values at IC (circuit.Circuit) and,
-optionally, the expected maximum from a run.
+optionally, the expected maximum of each amplifier from a run.
 """
 from __future__ import annotations
 
@@ -19,9 +21,10 @@ import re
 from dataclasses import dataclass, field
 
 from ..blocks.base import Conn, ExprField, Label, LogicRef
-from ..errors import UsageError
-from .compile import POT_POOR_ACCURACY
-from .expr import ExprError
+from ..errors import PatchErrors, UsageError
+from .circuit import Circuit
+from .compile import POT_POOR_ACCURACY, compile_patch
+from .expr import ExprError, parse_expr
 from .files import read_bytes
 from .patchfile import Patch
 from .resolve import resolve
@@ -42,21 +45,19 @@ class PotRow:
     id: str
     stands_for: str
     scaled: str
-    value: float | None
+    value: float            # the setting a run uses (an impossible pot: its grouping)
     gains: list             # one per consumer: "10", "1", "fb", "ic"
     input: str
     outputs: list           # "A020.in", "A012.fb", ...
     flags: list
     line: int
-    error: str = ""
 
     @property
     def setting(self) -> str:
-        return "" if self.value is None else f"{self.value:.{SETTING_DECIMALS}f}"
+        return f"{self.value:.{SETTING_DECIMALS}f}"
 
     def cells(self) -> list:
-        value = "" if self.value is None else f"{self.value:.6g}"
-        return [self.id, self.stands_for, self.scaled, value, self.setting,
+        return [self.id, self.stands_for, self.scaled, f"{self.value:.6g}", self.setting,
                 "; ".join(self.gains) or "-", self.input, "; ".join(self.outputs) or "-",
                 "; ".join(self.flags)]
 
@@ -115,37 +116,67 @@ def consumers(patch: Patch) -> dict:
     return out
 
 
-def _pot_value(decl, values):
-    """(k, source note, error text) of one pot under the resolved values."""
+def _grouping(decl, values):
+    """The unrounded value of a pot's grouping under the resolved values, or None."""
     if decl.id in values.set_pots:
-        return values.set_pots[decl.id], values.set_pot_src[decl.id], ""
+        return values.set_pots[decl.id]
     try:
-        return decl.fields["k"].expr.evaluate(values.params), "", ""
-    except ExprError as exc:
-        return None, "", str(exc)
+        return decl.fields["k"].expr.evaluate(values.params)
+    except ExprError:
+        return None
+
+
+def _pot_values(patch, case, overrides, values) -> tuple[dict, set]:
+    """({pot id: the setting a run uses}, ids of pots set outside 0..1).
+
+    Raises the patch's PatchErrors unless its only errors are pots outside 0..1; those
+    pots are then held at their nearer end stop to compile the rest, and their value
+    is the grouping's."""
+    pots = [d for d in patch.elements if d.kind == "pot"]
+    try:
+        model = compile_patch(patch, case, overrides)
+        return {d.id: model.elements[d.id].p["k"] for d in pots}, set()
+    except PatchErrors as exc:
+        original = exc
+    at_k = {(d.loc.line, d.field_cols["k"]): d for d in pots}
+    bad = {}
+    for err in original.errors:
+        d = at_k.get((err.line, err.col))
+        k = _grouping(d, values) if d is not None else None
+        if k is None or 0.0 <= k <= 1.0:
+            raise original
+        bad[d.id] = k
+    stops = dict(overrides or {})
+    stops.update({pid: parse_expr("1" if k > 1 else "0") for pid, k in bad.items()})
+    try:
+        model = compile_patch(patch, case, stops)
+    except PatchErrors:
+        raise original from None
+    out = {d.id: model.elements[d.id].p["k"] for d in pots}
+    out.update(bad)
+    return out, set(bad)
 
 
 def pot_sheet(patch: Patch, case: str | None = None, overrides: dict | None = None):
-    """(rows, Values): the pot assignment sheet of one case; never refuses an impossible pot."""
+    """(rows, Values): the pot assignment sheet of one case (see the module docstring)."""
     values, _ = resolve(patch, case, overrides)
+    settings, impossible = _pot_values(patch, case, overrides, values)
     wires = consumers(patch)
     rows = []
     for d in patch.elements:
         if d.kind != "pot":
             continue
-        k, src, err = _pot_value(d, values)
+        k = settings[d.id]
         text = d.fields["k"].expr.text
         scaled = substitute_scales(text, values.params)
-        if src:
-            text = f"{k:.6g} (set by {src}; the patch says {text})"
+        if d.id in values.set_pots:
+            text = f"{k:.6g} (set by {values.set_pot_src[d.id]}; the patch says {text})"
             scaled = f"{k:.6g}"
         feeds = wires.get(d.id, [])
         outputs = [f"{who}.{port}" + (" (feedback)" if port == "fb" else "")
                    for who, port, _ in feeds]
         flags = []
-        if err:
-            flags.append("error")
-        elif not (0.0 <= k <= 1.0):
+        if d.id in impossible:
             flags.append("impossible")
         elif 0.0 < k < POT_POOR_ACCURACY:
             flags.append("poor accuracy")
@@ -154,7 +185,7 @@ def pot_sheet(patch: Patch, case: str | None = None, overrides: dict | None = No
         if "inferred" in d.comment.lower():
             flags.append("inferred")
         rows.append(PotRow(d.id, text, scaled, k, [g for _, _, g in feeds],
-                           d.fields["in"].src, outputs, flags, d.loc.line, err))
+                           d.fields["in"].src, outputs, flags, d.loc.line))
     rows.sort(key=lambda r: r.id)
     return rows, values
 
@@ -172,10 +203,9 @@ def _inputs_text(decl) -> str:
     return ", ".join(parts)
 
 
-def amplifier_sheet(model, run=None):
-    """Rows of the amplifier sheet of a compiled model; ``run`` (api.Run) gives the maxima."""
-    from .circuit import Circuit
-
+def amplifier_sheet(model, peaks: dict | None = None):
+    """Rows of the amplifier sheet of a compiled model; ``peaks`` ({amplifier id: the
+    largest |output| of a run, MU}) gives the expected maxima."""
     circ = Circuit(model)
     y = circ.settle(model.x0)
     rawdot = model.D @ y
@@ -188,7 +218,7 @@ def amplifier_sheet(model, run=None):
         d = el.decl
         lab = d.fields.get("label")
         out = lab.text if isinstance(lab, Label) else ""
-        peak = run.peak(el.id) if run is not None else None
+        peak = peaks.get(el.id) if peaks is not None else None
         static_in = None
         if el.kind.keyword == "int":
             static_in = float(rawdot[el.p["state"]])
@@ -321,10 +351,7 @@ def verify_sheet(patch: Patch, entries: list, case: str | None = None,
         if not 0.0 <= e.setting <= 1.0:
             out.append((e.pot, f"{where}: {e.pot}: setting {e.setting:g} is outside 0..1, "
                                "a pot cannot be set there"))
-        if r.value is None:
-            out.append((e.pot, f"{where}: {e.pot}: the patch's setting cannot be evaluated: "
-                               f"{r.error}"))
-        elif abs(e.setting - r.value) > VERIFY_TOL + _FLOAT_SLACK:
+        if abs(e.setting - r.value) > VERIFY_TOL + _FLOAT_SLACK:
             out.append((e.pot, f"{where}: {e.pot}: sheet {e.setting:.{SETTING_DECIMALS}f}, "
                                f"patch {r.value:.{SETTING_DECIMALS}f} (differs by "
                                f"{abs(e.setting - r.value):.4g})"))

@@ -2,7 +2,7 @@
 
 Exit codes: 0 printed (or a sheet verified clean); 1 a pot the patch cannot set
 (outside 0..1), or a prepared sheet with mismatches; 2 bad input (an unreadable patch
-or sheet, an unknown case, a bad --set).
+or sheet, a patch that does not compile for other reasons, an unknown case, a bad --set).
 """
 from __future__ import annotations
 
@@ -47,10 +47,10 @@ def cmd_pots(args) -> int:
         print(f"Pot assignment sheet: {patch.path}, case {values.case or '(none)'}, "
               f"B_s = {values.machine['time_scale']:g} ({len(rows)} pots)")
     sys.stdout.write(text)
-    bad = [r for r in rows if "impossible" in r.flags or "error" in r.flags]
+    bad = [r for r in rows if "impossible" in r.flags]
     for r in bad:
-        why = r.error or f"setting {r.value:.6g} is outside 0..1"
-        print(f"{patch.path}:{r.line}: pot {r.id}: {why}", file=sys.stderr)
+        print(f"{patch.path}:{r.line}: pot {r.id}: setting {r.value:.6g} is outside 0..1",
+              file=sys.stderr)
     return EXIT_FINDINGS if bad else EXIT_OK
 
 
@@ -80,7 +80,9 @@ def _amplifiers(patch, args, overrides) -> int:
             r = run(model)
         except RunFault as exc:
             print(f"run fault, no expected maxima: {exc}", file=sys.stderr)
-    rows = sheets.amplifier_sheet(model, r)
+    peaks = {el.id: r.peak(el.id) for el in model.elements.values()
+             if el.kind.amplifier} if r is not None else None
+    rows = sheets.amplifier_sheet(model, peaks)
     if args.format == "text":
         print(f"Amplifier sheet: {patch.path}, case {model.values.case or '(none)'}, "
               f"B_s = {model.time_scale:g} ({len(rows)} amplifiers; static values at IC; "
