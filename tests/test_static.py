@@ -243,20 +243,35 @@ def test_test_values_are_distinct_nonzero_and_legal(source):
     assert max(abs(y[model.amplifiers])) > model.values.machine["overload"]
 
 
-WRONG = {   # planted patching errors: (old text, new text)
-    "wrong pot": ("k=s_Yd*F2/(s_T1*10)", "k=0.6000"),          # P005, should be .5183
-    "wrong gain": ("in=P021:10, P022", "in=P021, P022"),      # P_L into A020
-    "missing inverter": ("P021  pot    in=A031", "P021  pot    in=A030"),
-    "wrong source": ("P028  pot    in=A020", "P028  pot    in=A024"),
+WRONG = {   # planted patching errors: (old text, new text, where each is caught)
+    "wrong pot P005": ("k=s_Yd*F2/(s_T1*10)", "k=0.6000",             # should be .5183
+                       {"A004", "M01"}),
+    "wrong pot P021": ("k=s_PL*A/(10*m*B_s*s_Yd)", "k=0.5", {"A020"}),
+    "wrong gain": ("in=P021:10, P022", "in=P021, P022", {"A020"}),  # P_L into A020
+    "missing inversion": ("P021  pot    in=A031", "P021  pot    in=A030", {"A020"}),
+    "wrong source": ("P028  pot    in=A020", "P028  pot    in=A024", {"A030"}),
+    "missing inversion at the valve": ("P032  pot    in=S032", "P032  pot    in=A030",
+                                       {"A033", "M03"}),
 }
 
 
 @pytest.mark.parametrize("what", WRONG)
 def test_planted_errors_are_caught_without_ic(source, what):
-    """No --ic: the default test values alone catch each error (at the IC, all four
-    are invisible: the integrators they read sit at 0)."""
-    bad = _replace_once(source, *WRONG[what])
-    assert _check(bad, ic=[]).failures
+    """No --ic: the default test values alone catch each error, where
+    docs/SHEETS_AND_STATIC.md says (at the IC none shows: the integrators they read
+    sit at 0)."""
+    old, new, where = WRONG[what]
+    bad = _replace_once(source, old, new)
+    assert {e for e, _ in _failing(_check(bad, ic=[]))} == where
+    assert not _check(bad, ic=[], at_ic=True).failures
+
+
+def test_dropped_inverter_is_caught_without_ic(source):
+    lines = [ln for ln in source.splitlines() if not ln.startswith("A031 ")]
+    bad = "\n".join(lines) + "\n"
+    for src in ("P021  pot    in=", "S032  switch in=", "C31   cmp    a="):
+        bad = _replace_once(bad, src + "A031", src + "A030")
+    assert {e for e, _ in _failing(_check(bad, ic=[]))} == {"A020", "A033", "A050", "M03"}
     assert not _check(bad, ic=[], at_ic=True).failures
 
 
