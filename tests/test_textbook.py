@@ -53,10 +53,17 @@ def test_textbook_patch_passes_the_static_check(cli, patches_dir, name, at):
 
 
 def test_static_check_sees_a_wrong_pot(cli, patches_dir):
-    """The static check can fail: the spring pot at 0.25 instead of 0.2 is 0.4 MU off."""
-    rc, out, _ = cli("static", patches_dir / "mass_spring.patch", "--set", "P002=0.25")
+    """The static check can fail: the spring pot at 0.25 instead of 0.2, on a gain-10
+    input, is 10 * 0.05 * |x| MU off: 0.4 MU at the IC (x = 0.8 MU), 0.171 MU at the
+    default test value of A002 (the second of the sequence, -0.3416 MU)."""
+    patch = patches_dir / "mass_spring.patch"
+    rc, out, _ = cli("static", patch, "--set", "P002=0.25", "--at-ic")
     assert rc == 1
     assert "1 of 2 equations disagree beyond 1e-06 MU; largest difference 0.4 MU at A001 " \
+           "d(xdot)/dt" in out
+    rc, out, _ = cli("static", patch, "--set", "P002=0.25")
+    assert rc == 1
+    assert "1 of 2 equations disagree beyond 1e-06 MU; largest difference 0.171 MU at A001 " \
            "d(xdot)/dt" in out
 
 
