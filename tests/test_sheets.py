@@ -293,22 +293,36 @@ def test_verify_against_a_patch_that_does_not_compile_is_refused(write_patch, cl
     assert rc == 2 and "unknown element 'A009'" in err
 
 
-def test_sheet_shows_the_setting_the_run_uses(write_patch, cli):
-    """pot_resolution = 0.001 (a 3-decimal dial): the run uses 0.123, not 0.1234; the sheet
-    takes the compiled model's value, so it says 0.1230 too."""
-    path = write_patch("""
+@pytest.mark.parametrize("resolution, k, run_uses, setting", [
+    ("0.001", "0.1234", 0.123, "0.1230"),     # a 3-decimal dial
+    ("0.0001", "0.12345", 0.1234, "0.1234"),  # half a step: compile rounds to even, 0.1234
+])
+def test_sheet_shows_the_setting_the_run_uses(write_patch, cli, resolution, k, run_uses,
+                                              setting):
+    """With pot_resolution on, compile rounds the grouping; the sheet takes the compiled
+    model's value, so it says what the run uses (the grouping itself, 0.12345, would
+    print as 0.1235)."""
+    path = write_patch(f"""
         [machine]
-        pot_resolution = 0.001
+        pot_resolution = {resolution}
         [elements]
-        P001 pot in=-1 k=0.1234
+        P001 pot in=-1 k={k}
         A001 int in=P001 label=[x/1]
         """)
     model = compile_patch(eai680.load(path))
-    assert model.elements["P001"].p["k"] == pytest.approx(0.123, abs=1e-15)
+    assert model.elements["P001"].p["k"] == pytest.approx(run_uses, abs=1e-15)
     rows, _ = sheets.pot_sheet(eai680.load(path))
-    assert rows[0].value == model.elements["P001"].p["k"] and rows[0].setting == "0.1230"
+    assert rows[0].value == model.elements["P001"].p["k"] and rows[0].setting == setting
     rc, out, _ = cli("pots", path, "--format", "csv")
-    assert rc == 0 and "P001,0.1234,0.1234,0.123,0.1230," in out
+    assert rc == 0 and f"P001,{k},{k},{run_uses:g},{setting}," in out
+
+
+def test_diff_settings_of_a_patch_that_does_not_compile(write_patch, cli):
+    a = write_patch("[elements]\nP001 pot in=-1 k=0.5\nA001 int in=P001 label=[x/1]\n")
+    b = write_patch("[elements]\nP001 pot in=A009 k=0.5\nA001 int in=P001 label=[x/1]\n",
+                    "b.patch")
+    rc, out, err = cli("diff", a, b, "--settings")
+    assert rc == 1 and "settings not compared" in out and "unknown element 'A009'" in out
 
 
 def test_an_impossible_pot_is_shown_but_other_errors_are_not(write_patch, cli):
