@@ -35,7 +35,7 @@ import numpy as np
 from ..errors import Diagnostic, PatchErrors, UsageError
 from ..blocks.stamps import ONE, ROWS
 from .circuit import Circuit
-from .expr import CONSTANTS, ExprError, parse_expr
+from .expr import ExprError, parse_expr
 
 #: Default tolerance, MU of the variable's full scale. The static check is exact
 #: arithmetic (the same numbers through two routes, rounding only near 1e-15), so any
@@ -260,7 +260,7 @@ def equation_diagnostics(patch, equations: list | None = None) -> list:
             labels.add(lab.name)
             if d.kind == "int":
                 int_labels.add(lab.name)
-    known = labels | {a.name for a in patch.parameters} | {"t"} | set(CONSTANTS)
+    known = labels | {a.name for a in patch.parameters} | {"t"}
     out = []
     for eq in eqs:
         if eq.target not in (int_labels if eq.derivative else labels):
