@@ -31,8 +31,9 @@ from dataclasses import dataclass, field
 from ..emulator.compile import POT_POOR_ACCURACY
 from ..emulator.sheets import substitute_scales
 from ..errors import Diagnostic, PatchErrors
-from .algebra import AlgebraError, Expander, Mono, Sig, Term, is_symbolic_one
+from .algebra import AlgebraError, Expander, Mono, Term, is_symbolic_one
 from .problem import Problem
+from .timescale import suggest
 
 EXHAUSTIVE_SIGNS = 14        # free signs searched exhaustively up to this many (16384 tries)
 GAIN = 10                    # the larger input network (docs/PATCH_FORMAT.md: gains 1, 10)
@@ -106,6 +107,7 @@ class Plan:
     inverters: set = field(default_factory=set)
     definitions: dict = field(default_factory=dict)
     nominal: object = None
+    suggestion: object = None
 
     def sign_of(self, var: str) -> int:
         return self.sigma[var]
@@ -209,6 +211,11 @@ def build_plan(problem: Problem) -> Plan:
     values, bs_given, bs_text = _case_values(problem, cases)
     plan = Plan(problem, cases, values, bs_given, bs_text, {}, [], {})
     plan.nominal = _nominal_case(problem)
+    if not bs_given:
+        plan.suggestion = suggest(problem, values[plan.nominal], _omegas(pl, values[plan.nominal]))
+        plan.bs_text = f"{plan.suggestion.B_s:g}"
+        for v in values.values():
+            v["B_s"] = plan.suggestion.B_s
     plan.definitions = _definitions(problem, pl.ex)
     for q in problem.equations:
         try:
@@ -223,6 +230,18 @@ def build_plan(problem: Problem) -> Plan:
         raise PatchErrors(pl.diags)
     choose_signs(plan)
     return plan
+
+
+def _omegas(pl: Planner, params: dict) -> list:
+    out = []
+    for q in pl.p.equations:
+        for n in ast.walk(q.value.expr.tree):
+            if isinstance(n, ast.Call) and n.func.id in ("sin", "cos") and n.args:
+                try:
+                    out.append(pl.ex.omega(n.args[0]).value(params))
+                except (AlgebraError, ValueError):
+                    pass
+    return out
 
 
 def _nominal_case(problem):
@@ -465,31 +484,27 @@ def _out_sign(plan: Plan, sigma: dict, var: str) -> int:
 
 
 def demands(plan: Plan, sigma: dict):
-    """[(signal key, sign wanted)] of every input of every block, for ``sigma``."""
+    """[(signal key, sign wanted, consumer)] of every input of every block, for ``sigma``."""
     out = []
 
-    def ins(block, out_sign):
+    def ins(block, out_sign, who):
         for i in block.ins:
             d = -out_sign * i.csign
             k = i.src[0]
-            if k == "var":
-                out.append((i.src, d))
-            elif k == "abs":
-                out.append((i.src, d))
-            elif k == "cos":
-                out.append((i.src, d))
+            if k in ("var", "abs", "cos"):
+                out.append((i.src, d, who))
             elif k == "sgnvar":
-                out.append((("var", i.src[2]), 1))
-                out.append((("var", i.src[2]), -1))
+                out.append((("var", i.src[2]), 1, who))
+                out.append((("var", i.src[2]), -1, who))
             elif k == "limit":
-                ins(plan.limits[i.src[1]], d)
+                ins(plan.limits[i.src[1]], d, who)
 
     for var, b in plan.blocks.items():
         s = _out_sign(plan, sigma, var)
         if b.kind in ("sum", "int", "potfb"):
-            ins(b, s)
+            ins(b, s, var)
         elif b.kind == "sqrt":
-            out.append((("var", b.arg), 1))
+            out.append((("var", b.arg), 1, var))
     return out
 
 
@@ -500,7 +515,7 @@ def primary(plan: Plan, sigma: dict, key) -> int:
 
 
 def _cost(plan: Plan, sigma: dict):
-    need = {k for k, d in demands(plan, sigma) if d != primary(plan, sigma, k)}
+    need = {k for k, d, _ in demands(plan, sigma) if d != primary(plan, sigma, k)}
     return len(need), sum(1 for s in sigma.values() if s < 0), need
 
 

@@ -4,11 +4,11 @@ from __future__ import annotations
 import argparse
 import sys
 
-from . import edit_cmd, reproduce_cmd, run_cmd, sheets_cmd, static_cmd
+from . import edit_cmd, reproduce_cmd, run_cmd, scale_cmd, sheets_cmd, static_cmd
 from .common import EXIT_BAD_INPUT, guarded
 
 #: Subcommand modules, each with add_parsers(subparsers). Explicit, no scanning.
-COMMANDS = [run_cmd, sheets_cmd, static_cmd, edit_cmd, reproduce_cmd]
+COMMANDS = [run_cmd, sheets_cmd, static_cmd, edit_cmd, reproduce_cmd, scale_cmd]
 
 
 def build_parser() -> argparse.ArgumentParser:
