@@ -140,10 +140,14 @@ class Deriver:
         d.p(f"No B_s given. Linearised at the initial state, the problem's fastest rate is "
             f"{sg.rate:.4g} rad/s ({'the largest eigenvalue magnitude' if sg.source == 'eigenvalue' else 'a sine generator frequency'}"
             f"; eigenvalues {', '.join(f'{complex(e):.3g}' for e in sg.eigenvalues) or 'none'}).")
-        d.p(f"Suggested B_s = {sg.B_s:g}: the power of ten that brings that rate to at most "
+        d.p(f"B_s = {sg.B_s:g} is the power of ten that brings that rate to at most "
             f"10 rad/s of computer time ({sg.rate / sg.B_s:.3g} rad/s, a period of "
             f"{6.283 * sg.B_s / sg.rate if sg.rate else float('inf'):.3g} computer seconds), "
             "slow enough to watch and plot, fast enough to finish.")
+        if sg.raised:
+            d.p(f"With it an integrator's grouping exceeds 1 even into a gain-10 input (a fast "
+                f"variable over a slow one's scale), so B_s is raised {10 ** sg.raised:g}-fold.")
+        d.p(f"Suggested B_s = {sg.final:g}.")
 
     def block(self, d: Doc, b):
         v = self.v

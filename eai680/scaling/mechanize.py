@@ -204,18 +204,47 @@ class Planner:
                            "(with a maximum) and use that variable here", col)
 
 
+MAX_BS_RAISES = 3            # a suggested B_s is raised at most 1000-fold to fit the pots
+
+
 def build_plan(problem: Problem) -> Plan:
-    """Analyse every equation; raise PatchErrors naming what cannot be mechanized."""
-    pl = Planner(problem)
+    """Analyse every equation; raise PatchErrors naming what cannot be mechanized.
+
+    With no B_s given, the suggestion from the fastest rate is raised by tens while an
+    integrator's grouping would exceed 1 even into a gain-10 input (a fast variable
+    over a slow one's scale, which the linearised rate does not see).
+    """
     cases = problem.case_names()
     values, bs_given, bs_text = _case_values(problem, cases)
+    suggestion = None
+    if not bs_given:
+        pl = Planner(problem)
+        nominal = _nominal_case(problem)
+        suggestion = suggest(problem, values[nominal], _omegas(pl, values[nominal]))
+    for attempt in range(MAX_BS_RAISES + 1):
+        if suggestion is not None:
+            bs = suggestion.B_s * 10 ** attempt
+            bs_text = f"{bs:g}"
+            for v in values.values():
+                v["B_s"] = bs
+        plan = _plan(problem, cases, values, bs_given, bs_text)
+        plan.suggestion = suggestion
+        if suggestion is None or not _integrator_overflow(plan):
+            break
+        suggestion.raised += 1
+    choose_signs(plan)
+    return plan
+
+
+def _integrator_overflow(plan: Plan) -> bool:
+    return any(i.pot is not None and i.pot.top > 1.0
+               for b in plan.blocks.values() if b.kind == "int" for i in b.ins)
+
+
+def _plan(problem, cases, values, bs_given, bs_text) -> Plan:
+    pl = Planner(problem)
     plan = Plan(problem, cases, values, bs_given, bs_text, {}, [], {})
     plan.nominal = _nominal_case(problem)
-    if not bs_given:
-        plan.suggestion = suggest(problem, values[plan.nominal], _omegas(pl, values[plan.nominal]))
-        plan.bs_text = f"{plan.suggestion.B_s:g}"
-        for v in values.values():
-            v["B_s"] = plan.suggestion.B_s
     plan.definitions = _definitions(problem, pl.ex)
     for q in problem.equations:
         try:
@@ -224,11 +253,17 @@ def build_plan(problem: Problem) -> Plan:
             pl.err(q, q.value.col + exc.col, str(exc))
     for name, inp in problem.inputs.items():
         plan.blocks[name] = _template(problem, plan, inp)
+    for name, v in problem.variables.items():
+        b = plan.blocks.get(name)
+        if v.sign and b is not None and b.kind not in FREE_KINDS:
+            pl.diags.append(Diagnostic(problem.path, v.loc.line, v.loc.col,
+                                       f"sign= of '{name}': the output sign of a {b.kind} "
+                                       "follows from its inputs; choose the signs of a summer, "
+                                       "an integrator or a signed square root"))
     if not pl.diags:
         _check_loops(pl, plan)
     if pl.diags:
         raise PatchErrors(pl.diags)
-    choose_signs(plan)
     return plan
 
 
@@ -520,16 +555,18 @@ def _cost(plan: Plan, sigma: dict):
 
 
 def choose_signs(plan: Plan) -> None:
-    free = [v for v, b in plan.blocks.items() if b.kind in FREE_KINDS]
+    fixed = {v: plan.problem.variables[v].sign for v, b in plan.blocks.items()
+             if b.kind in FREE_KINDS and plan.problem.variables[v].sign}
+    free = [v for v, b in plan.blocks.items() if b.kind in FREE_KINDS and v not in fixed]
     best = None
     if len(free) <= EXHAUSTIVE_SIGNS:
         for combo in itertools.product((1, -1), repeat=len(free)):
-            sigma = dict(zip(free, combo))
+            sigma = {**fixed, **dict(zip(free, combo))}
             c = _cost(plan, sigma)
             if best is None or c[:2] < best[0][:2]:
                 best = (c, sigma)
     else:
-        sigma = {v: 1 for v in free}
+        sigma = {**fixed, **{v: 1 for v in free}}
         c = _cost(plan, sigma)
         improved = True
         while improved:

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from ..emulator.expr import Expr, ExprError, evaluate_all, parse_expr
 from ..emulator.files import read_bytes
 from ..emulator.patchfile import CASE_RE, MACHINE_KEYS, NAME_RE
+from ..emulator.sheets import SCALE_PREFIX
 from ..errors import Diagnostic, PatchErrors, UsageError
 
 MAX_PROBLEM_BYTES = 1_000_000
@@ -29,7 +30,7 @@ TIME = "t"                      # the problem's independent variable
 _FIELD_SPLIT = re.compile(r"\s+(?=[A-Za-z_][A-Za-z0-9_]*\s*=(?!=))")
 _DERIV_RE = re.compile(r"^\s*d\(\s*([A-Za-z_][A-Za-z0-9_]*)\s*\)\s*/\s*dt\s*$")
 SECTIONS = ("machine", "parameters", "variables", "inputs", "equations")
-VAR_FIELDS = ("unit", "max", "scale", "init", "hysteresis")
+VAR_FIELDS = ("unit", "max", "scale", "init", "hysteresis", "sign")
 #: input kinds and their fields: (required, optional)
 INPUT_KINDS = {
     "template": (("rate", "total"), ("step", "sawtooth")),
@@ -75,6 +76,7 @@ class Variable:
     hysteresis: Value | None
     loc: Loc
     comment: str = ""
+    sign: int = 0              # the output's sign, +1 or -1; 0: the fewest inverters decide
 
 
 @dataclass
@@ -336,10 +338,17 @@ def _parse_variable(prob, body, n, col0, comment, err):
     if "unit" not in f:
         err(n, col0, f"variable '{name}' needs unit=UNIT (e.g. unit=in, unit=psi, unit=1)")
         return
-    scale = f["scale"][0].strip() if "scale" in f else f"s_{name}"
-    if not NAME_RE.match(scale):
-        err(n, f["scale"][1], f"scale= takes a parameter name such as s_X, found '{scale}'")
+    scale = f["scale"][0].strip() if "scale" in f else f"{SCALE_PREFIX}{name}"
+    if not NAME_RE.match(scale) or not scale.startswith(SCALE_PREFIX):
+        err(n, f["scale"][1], f"scale= takes a parameter name starting with {SCALE_PREFIX} "
+                              f"such as s_X, found '{scale}'")
         return
+    sign = 0
+    if "sign" in f:
+        sign = {"+": 1, "-": -1}.get(f["sign"][0].strip(), 0)
+        if not sign:
+            err(n, f["sign"][1], f"sign= takes + or -, found '{f['sign'][0].strip()}'")
+            return
     vals = {}
     for key in ("max", "init", "hysteresis"):
         if key in f:
@@ -348,7 +357,7 @@ def _parse_variable(prob, body, n, col0, comment, err):
                 return
     prob.variables[name] = Variable(name, f["unit"][0].strip(), scale, vals.get("max"),
                                     vals.get("init"), vals.get("hysteresis"),
-                                    Loc(prob.path, n, col0), comment)
+                                    Loc(prob.path, n, col0), comment, sign)
 
 
 def _parse_input(prob, body, n, col0, comment, err):

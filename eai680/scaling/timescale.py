@@ -29,6 +29,11 @@ class Suggestion:
     rate: float                  # rad/s of problem time
     source: str                  # "eigenvalue" or "omega"
     eigenvalues: list
+    raised: int = 0              # times B_s was raised tenfold so that the pots fit
+
+    @property
+    def final(self) -> float:
+        return self.B_s * 10 ** self.raised
 
 
 def derivatives(problem: Problem, params: dict, state: dict, t: float = 0.0) -> dict:
