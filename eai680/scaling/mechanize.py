@@ -218,6 +218,9 @@ def build_plan(problem: Problem) -> Plan:
     values, bs_given, bs_text = _case_values(problem, cases)
     suggestion = None
     if not bs_given:
+        for v in values.values():
+            v["B_s"] = 1.0
+        _plan(problem, cases, values, bs_given, "1")     # what cannot be mechanized first
         pl = Planner(problem)
         nominal = _nominal_case(problem)
         suggestion = suggest(problem, values[nominal], _omegas(pl, values[nominal]))
