@@ -6,8 +6,8 @@ compared with scipy's solve_ivp (rtol 1e-11) of the unscaled equations written o
 by hand, so the check shares no code with the scaler or the emulator. Tolerance:
 TOL of each variable's full scale (its maximum): the emulator steps at rtol 1e-8 and
 locates comparator switchings as events, so its error stays near 1e-7 of full scale
-over these runs; 1e-5 leaves room for the error growth of Van der Pol's limit cycle
-and the relaxation oscillator's switching instants.
+over these runs (measured: at most 1.1e-7, Van der Pol), and 1e-6 leaves room for the
+solver path on another machine.
 """
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ from eai680.emulator.compile import compile_patch
 from eai680.emulator.static import static_check
 from eai680.scaling.scale import scale_file
 
-TOL = 1e-5
+TOL = 1e-6
 
 
 def mass_spring(p):

@@ -145,8 +145,9 @@ class Deriver:
             f"{6.283 * sg.B_s / sg.rate if sg.rate else float('inf'):.3g} computer seconds), "
             "slow enough to watch and plot, fast enough to finish.")
         if sg.raised:
-            d.p(f"With it an integrator's grouping exceeds 1 even into a gain-10 input (a fast "
-                f"variable over a slow one's scale), so B_s is raised {10 ** sg.raised:g}-fold.")
+            d.p(f"With it an integrator's grouping exceeds 1 even into a gain-10 input in some "
+                f"case (a fast variable over a slow one's scale), so B_s is raised "
+                f"{10 ** sg.raised:g}-fold.")
         d.p(f"Suggested B_s = {sg.final:g}.")
 
     def block(self, d: Doc, b):
@@ -264,8 +265,8 @@ class Deriver:
             iid = self.em.inverters.get(key, "?")
             name = key[1]
             lhs = [self.plan.blocks[w].eq.lhs for w in sorted(who)]
-            d.p(f"Inverter {iid}: {self._neg(key)}, because {', '.join(lhs)} "
-                "needs the other sign" + (" (a switch on a sign needs both)"
+            d.p(f"Inverter {iid}: {self._neg(key)}, because {' and '.join(lhs)} "
+                f"need{'s' if len(lhs) == 1 else ''} the other sign" + (" (a switch on a sign needs both)"
                                           if any(self._sgn_use(w, name) for w in who) else ""))
 
     def _neg(self, key) -> str:

@@ -284,9 +284,7 @@ def _omegas(pl: Planner, params: dict) -> list:
 
 def _nominal_case(problem):
     dc = problem.machine_value("default_case")
-    if dc is not None:
-        return dc.text
-    return next(iter(problem.cases), None)
+    return dc.text if dc is not None else None
 
 
 def _case_values(problem, cases):

@@ -148,7 +148,11 @@ class Problem:
         return vals
 
     def case_names(self) -> list:
-        return list(self.cases) or [None]
+        """Every configuration a patch of this problem runs: its cases, and the plain
+        parameters too unless a default_case stands in for them."""
+        if self.machine_value("default_case") is not None:
+            return list(self.cases)
+        return [None] + list(self.cases)
 
 
 def read_problem(path: str) -> Problem:
