@@ -278,6 +278,11 @@ def is_symbolic_one(mono: Mono, definitions: dict) -> bool:
     return Mono(mono.sign, tuple(n1 + d2), tuple(d1 + n2)).is_one
 
 
+def paren(text: str) -> str:
+    """``text`` as one factor of a product: a name or number as it is, else in brackets."""
+    return text if all(ch.isalnum() or ch in "_." for ch in text) else f"({text})"
+
+
 def nice_number(x: float) -> float:
     """The smallest of 1, 1.2, 1.5, 2, 2.5, 3, 4, 5, 6, 8 times a power of ten >= x."""
     if x <= 0 or not math.isfinite(x):

@@ -8,6 +8,8 @@ numbers, as Appendix C writes them.
 """
 from __future__ import annotations
 
+from ..emulator.sheets import substitute_scales
+from .algebra import Mono
 from .emit import Emitted, fmt_num
 from .mechanize import Plan, demands, primary
 
@@ -234,15 +236,11 @@ class Deriver:
 
     def _undivided(self, i, b) -> str:
         if b.kind == "potfb":
-            from .algebra import Mono
-            from ..emulator.sheets import substitute_scales
             return substitute_scales(Mono(1, b.fb.mono.den, b.fb.mono.num).text(), self.v)
         if i.pot is None:
             return "1"
         pot = i.pot
         if pot.gain == "10":
-            from .algebra import Mono
-            from ..emulator.sheets import substitute_scales
             m = Mono(1, pot.mono.num, pot.mono.den[1:])
             return substitute_scales(m.text(), self.v)
         return pot.scaled(self.v)
@@ -309,19 +307,7 @@ class Deriver:
         return ""
 
     def all_pots(self):
-        out = []
-        for b in list(self.plan.blocks.values()) + self.plan.limits:
-            for i in b.ins:
-                if i.pot is not None:
-                    out.append(i.pot)
-            for pot in (b.fb, b.ic, b.pot):
-                if pot is not None:
-                    out.append(pot)
-            for key in ("rate", "reverse", "step", "total"):
-                if key in b.template:
-                    out.append(b.template[key])
-        out += [pot for _, pot in self.plan.sines.values()]
-        return [p for p in out if p.id]
+        return [p for p in self.plan.all_pots() if p.id]
 
 
 def derivation(plan: Plan, em: Emitted, case, fmt: str = TEXT) -> str:

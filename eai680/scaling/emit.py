@@ -10,10 +10,10 @@ from __future__ import annotations
 
 import ast
 import copy
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
-from .algebra import AlgebraError, Expander
-from .mechanize import Plan, Pot, _paren
+from .algebra import AlgebraError, Expander, paren
+from .mechanize import Plan, Pot
 
 WIDTH = {"A": 3, "P": 3, "S": 3, "M": 2, "C": 2}
 
@@ -28,12 +28,10 @@ class Line:
 
 @dataclass
 class Emitted:
-    text: str
     lines: list
     main: dict                      # variable -> id of the amplifier carrying it
     inverters: dict                 # signal key -> inverter id
     sine_names: dict                # omega text -> (sin name, cos name)
-    equations: list = field(default_factory=list)
 
 
 def fmt_num(x: float) -> str:
@@ -94,7 +92,7 @@ class Emitter:
         if w not in self.cmp_id:
             cid = self.new("C")
             v = self.p.variables[w]
-            hyst = f"hyst={_paren(v.hysteresis.text)}/{v.scale}" if v.hysteresis else ""
+            hyst = f"hyst={paren(v.hysteresis.text)}/{v.scale}" if v.hysteresis else ""
             self.add(cid, "cmp", [f"a={self.main[w]}", hyst], f"sgn {w}")
             self.cmp_id[w] = cid
         cid = self.cmp_id[w]
@@ -203,7 +201,7 @@ class Emitter:
                 s = plan.sigma[v]
                 self.add(self.inv[("var", v)], "sum", [f"in={self.main[v]}", self.label(v, -s)],
                          "inverter")
-        return Emitted("", self.lines, self.main, self.inv, self.sine_names)
+        return Emitted(self.lines, self.main, self.inv, self.sine_names)
 
     def block_sum(self, b):
         s = self.plan.sigma[b.var]

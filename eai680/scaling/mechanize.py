@@ -29,9 +29,10 @@ import itertools
 from dataclasses import dataclass, field
 
 from ..emulator.compile import POT_POOR_ACCURACY
+from ..emulator.expr import parse_expr
 from ..emulator.sheets import substitute_scales
 from ..errors import Diagnostic, PatchErrors
-from .algebra import AlgebraError, Expander, Mono, Term, is_symbolic_one
+from .algebra import AlgebraError, Expander, Mono, Term, is_symbolic_one, paren
 from .problem import Problem
 from .timescale import suggest
 
@@ -90,7 +91,6 @@ class Block:
     arg: str = ""                     # sqrt, ssqrt: the variable under the root
     pot: Pot | None = None            # sqrt, ssqrt: the coefficient pot
     template: dict = field(default_factory=dict)
-    notes: list = field(default_factory=list)
 
 
 @dataclass
@@ -109,8 +109,15 @@ class Plan:
     nominal: object = None
     suggestion: object = None
 
-    def sign_of(self, var: str) -> int:
-        return self.sigma[var]
+    def all_pots(self) -> list:
+        """Every pot of the plan (the sine generator's first, which its second repeats)."""
+        out = []
+        for b in list(self.blocks.values()) + self.limits:
+            out += [i.pot for i in b.ins if i.pot is not None]
+            out += [pot for pot in (b.fb, b.ic, b.pot) if pot is not None]
+            out += [b.template[k] for k in ("rate", "reverse", "step", "total")
+                    if k in b.template]
+        return out + [pot for _, pot in self.sines.values()]
 
 
 def _sign_over_cases(mono: Mono, values: dict, where) -> tuple:
@@ -451,27 +458,22 @@ def _template(problem: Problem, plan: Plan, inp) -> Block:
     no_step = "" if step == "0" else f"(1 - {step})"
     pots = {
         "rate": Mono(1, atoms(no_step, f"abs({rate})"), (s, "B_s")),
-        "total": Mono(1, atoms(_paren(total), "" if saw == "0" else f"(1 - {saw}/2)"), (s,)),
+        "total": Mono(1, atoms(paren(total), "" if saw == "0" else f"(1 - {saw}/2)"), (s,)),
     }
     if saw != "0":
-        pots["reverse"] = Mono(1, atoms(_paren(saw), no_step, f"abs({rate})"), (s, "B_s"))
+        pots["reverse"] = Mono(1, atoms(paren(saw), no_step, f"abs({rate})"), (s, "B_s"))
     if step != "0":
-        pots["step"] = Mono(1, atoms(_paren(step), _paren(total)), (s,))
+        pots["step"] = Mono(1, atoms(paren(step), paren(total)), (s,))
     for key, mono in pots.items():
         b.template[key] = make_pot(mono, plan.values, key in ("rate", "reverse"))
     rates = [ast_value(rate, vals) for vals in plan.values.values()]
     b.template["retraction"] = any(r < 0 for r in rates)
-    b.template["hyst"] = "" if saw == "0" else f"{_paren(saw)}*{_paren(total)}/{s}"
+    b.template["hyst"] = "" if saw == "0" else f"{paren(saw)}*{paren(total)}/{s}"
     b.template["fields"] = f
     return b
 
 
-def _paren(text: str) -> str:
-    return text if all(ch.isalnum() or ch in "_." for ch in text) else f"({text})"
-
-
 def ast_value(text: str, values: dict) -> float:
-    from ..emulator.expr import parse_expr
     return parse_expr(text).evaluate(values)
 
 

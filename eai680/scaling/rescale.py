@@ -19,7 +19,7 @@ import numpy as np
 
 from ..emulator import edit
 from ..emulator.api import compile_patch, load, run
-from ..emulator.resolve import default_case
+from ..emulator.resolve import default_case, parse_overrides
 from ..emulator.sheets import pot_sheet, substitute_scales
 from ..errors import PatchErrors
 from .algebra import nice_number
@@ -157,7 +157,6 @@ def _changes(res: Rescale, patch, case, props) -> None:
 
 
 def _overrides(props) -> dict:
-    from ..emulator.resolve import parse_overrides
     return parse_overrides([(p.scale, f"{p.new!r}") for p in props])
 
 

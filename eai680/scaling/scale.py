@@ -29,9 +29,7 @@ class Scaled:
     @property
     def impossible(self) -> list:
         """Pots whose setting exceeds 1 in some case: the patch could not be set up."""
-        from .derive import Deriver
-        pots = Deriver(self.plan, self.emitted, self.plan.nominal).all_pots()
-        return [p for p in pots if p.top > 1.0]
+        return [p for p in self.plan.all_pots() if p.top > 1.0]
 
 
 def scale_file(path: str) -> Scaled:

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..emulator.expr import ExprError
+from ..emulator.expr import ExprError, parse_expr
 from ..errors import UsageError
 from .problem import Problem
 
@@ -42,7 +42,6 @@ def derivatives(problem: Problem, params: dict, state: dict, t: float = 0.0) -> 
     env["t"] = t
     env.update(state)
     for name, inp in problem.inputs.items():
-        from ..emulator.expr import parse_expr
         step = parse_expr(inp.fields["step"]).evaluate(env)
         total = parse_expr(inp.fields["total"]).evaluate(env)
         env[name] = step * total
