@@ -278,6 +278,18 @@ def is_symbolic_one(mono: Mono, definitions: dict) -> bool:
     return Mono(mono.sign, tuple(n1 + d2), tuple(d1 + n2)).is_one
 
 
+def nice_below(x: float) -> float:
+    """The largest of 1, 1.2, 1.5, 2, 2.5, 3, 4, 5, 6, 8 times a power of ten <= x."""
+    if x <= 0 or not math.isfinite(x):
+        return x
+    e = math.floor(math.log10(x))
+    for m in (10, 8, 6, 5, 4, 3, 2.5, 2, 1.5, 1.2, 1):
+        v = m * 10.0 ** e
+        if v <= x * (1 + 1e-12):
+            return float(f"{v:.6g}")
+    return 10.0 ** (e - 1)
+
+
 def paren(text: str) -> str:
     """``text`` as one factor of a product: a name or number as it is, else in brackets."""
     return text if all(ch.isalnum() or ch in "_." for ch in text) else f"({text})"

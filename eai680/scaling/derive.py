@@ -9,7 +9,8 @@ numbers, as Appendix C writes them.
 from __future__ import annotations
 
 from ..emulator.sheets import substitute_scales
-from .algebra import Mono
+from ..emulator.compile import POT_POOR_ACCURACY
+from .algebra import Mono, nice_below, nice_number
 from .emit import Emitted, fmt_num
 from .mechanize import Plan, demands, primary
 
@@ -283,7 +284,7 @@ class Deriver:
         found = False
         for pot in self.all_pots():
             for c, val in pot.values.items():
-                fix = self.fix(pot, val)
+                fix = self.fix(pot, val, c)
                 if fix:
                     found = True
                     d.p(f"{pot.id} = {pot.formula()} is {val:.4g} in case {c or '(none)'}: "
@@ -292,19 +293,30 @@ class Deriver:
         if not found:
             d.p("Every setting lies between .01 and 1 in every case.")
 
-    def fix(self, pot, val) -> str:
+    def fix(self, pot, val, case) -> str:
+        """What the setting is, and the changes of one maximum (or B_s) that bring it into
+        .01..1: the setting goes as scale**exponent, so scale * f**(1/exponent)."""
         if val > 1:
-            f = val
-            return (f"above 1. Rescale: divide it by {f:.3g} or more, e.g. raise the maximum "
-                    "of the amplifier it feeds by that factor (or lower its input's maximum, or, "
-                    "into an integrator, raise B_s)")
-        if 0 < val < 0.01:
-            f = 0.01 / val
-            return (f"below .01 (poor accuracy). Rescale: multiply it by {f:.3g} or more, e.g. "
-                    "lower the maximum of the amplifier it feeds by that factor (or raise its "
-                    "input's maximum, or, into an integrator, lower B_s), or use a gain-10 input "
-                    "with ten times the setting")
-        return ""
+            f, what = 1.0 / val, "above 1"
+        elif 0 < val < POT_POOR_ACCURACY:
+            f, what = POT_POOR_ACCURACY / val, "below .01 (poor accuracy)"
+        else:
+            return ""
+        vals = self.plan.values[case]
+        options, powers = [], {}
+        for name, e in pot.levers:
+            powers[name] = powers.get(name, 0) + e
+        for name, e in powers.items():
+            if e == 0 or name in self.plan.definitions:
+                continue
+            old = vals[name]
+            want = old * f ** (1.0 / e)
+            new = nice_number(want) if want > old else nice_below(want)
+            options.append(f"{name} {fmt_num(old)} -> {fmt_num(new)}")
+        fix = "; or ".join(options) or "regroup the equation"
+        extra = ", or a gain-10 input with ten times the setting" if f > 1 else ""
+        return (f"{what}. Rescale ({'x' if f > 1 else '/'}{max(f, 1 / f):.3g} on the setting): "
+                f"{fix}{extra}; then check the other settings that scale is in")
 
     def all_pots(self):
         return [p for p in self.plan.all_pots() if p.id]

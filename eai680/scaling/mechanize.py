@@ -52,6 +52,7 @@ class Pot:
     negate: bool = False             # the grouping is negative where evaluated
     flags: list = field(default_factory=list)
     id: str = ""
+    levers: tuple = ()               # (scale or "B_s", exponent): the setting ~ scale**exponent
 
     def formula(self) -> str:
         t = self.mono.text()
@@ -353,6 +354,7 @@ def _block(pl: Planner, plan: Plan, q) -> None:
         sign, vals = _sign_over_cases(mono, plan.values, 0)
         if any(x != 0 for x in vals.values()):
             b.ic = make_pot(Mono(1, mono.num, mono.den + (v.scale,)), plan.values, False, "ic")
+            b.ic.levers = ((v.scale, -1),)
             b.ic_sign = sign
             if b.ic.top > 1:
                 b.ic.flags.append(f"the initial value is {b.ic.top:.4g} MU: raise the maximum "
@@ -377,7 +379,11 @@ def _input(pl, plan, t: Term, src, out_scale, integrate, col) -> In:
         _sine(plan, next(s for s in t.factors if s.kind in ("sin", "cos")).omega)
     if is_symbolic_one(mono, plan.definitions):
         return In(src, sign, None, t)
-    return In(src, sign, make_pot(mono, plan.values), t)
+    pot = make_pot(mono, plan.values)
+    s_in = pl.scale(src)
+    pot.levers = (((s_in, 1),) if s_in else ()) + ((out_scale, -1),) + \
+        ((("B_s", -1),) if integrate else ())
+    return In(src, sign, pot, t)
 
 
 def _maybe_potfb(plan: Plan, b: Block) -> None:
@@ -396,6 +402,7 @@ def _maybe_potfb(plan: Plan, b: Block) -> None:
         return
     b.kind = "potfb"
     b.fb = make_pot(Mono(1, g.den, g.num), plan.values, False, "fb")
+    b.fb.levers = tuple((s, -e) for s, e in b.ins[0].pot.levers)
     b.fb.why = (f"every input has the same grouping {g.text()}, above 1 in every case: the "
                 f"inputs go in at gain 1 and one feedback pot of {b.fb.mono.text()} divides "
                 "the sum (a pot-feedback amplifier)")
@@ -414,6 +421,7 @@ def _special_block(pl: Planner, plan: Plan, q, v, t: Term) -> None:
         fb = Mono(1, (v.scale,) + c.den, c.num + (su, sw)).cancel()
         if not is_symbolic_one(fb, plan.definitions):
             b.fb = make_pot(fb, plan.values, False, "fb")
+            b.fb.levers = ((v.scale, 1), (su, -1), (sw, -1))
             b.fb.why = (f"the product of the computer variables is {q.target}/({su}*{sw})"
                         + ("" if c.is_one else f" times {c.text()}") + f"; a feedback pot of "
                         f"{fb.text()} makes it [{q.target}/{v.scale}]")
@@ -434,6 +442,7 @@ def _special_block(pl: Planner, plan: Plan, q, v, t: Term) -> None:
     su = pl.p.variables[u].scale
     mono = Mono(1, c.num + (f"sqrt({su})",), (v.scale,) + c.den).cancel()
     b = Block(q.target, kind, v.scale, q, csign=sign, arg=u, pot=make_pot(mono, plan.values))
+    b.pot.levers = ((v.scale, -1),)
     plan.blocks[q.target] = b
 
 
@@ -441,7 +450,9 @@ def _sine(plan: Plan, omega: Mono) -> None:
     key = omega.text()
     if key not in plan.sines:
         pot_mono = Mono(1, omega.num, omega.den + ("B_s",))
-        plan.sines[key] = (omega, make_pot(pot_mono, plan.values))
+        pot = make_pot(pot_mono, plan.values)
+        pot.levers = (("B_s", -1),)
+        plan.sines[key] = (omega, pot)
 
 
 def _template(problem: Problem, plan: Plan, inp) -> Block:
@@ -466,6 +477,8 @@ def _template(problem: Problem, plan: Plan, inp) -> Block:
         pots["step"] = Mono(1, atoms(paren(step), paren(total)), (s,))
     for key, mono in pots.items():
         b.template[key] = make_pot(mono, plan.values, key in ("rate", "reverse"))
+        b.template[key].levers = ((s, -1),) + ((("B_s", -1),) if key in ("rate", "reverse")
+                                                else ())
     rates = [ast_value(rate, vals) for vals in plan.values.values()]
     b.template["retraction"] = any(r < 0 for r in rates)
     b.template["hyst"] = "" if saw == "0" else f"{paren(saw)}*{paren(total)}/{s}"
