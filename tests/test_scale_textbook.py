@@ -45,6 +45,13 @@ def draining_tank(p):
     return f, [p["h0"]], ["h"], None
 
 
+def dilution(p):
+    def f(t, y):
+        V, c = y
+        return [p["q_f"], -p["q_f"] * c / V]
+    return f, [p["V0"], p["c0"]], ["V", "c"], None
+
+
 def relaxation(p):
     """dv/dt = -(Vs y + v)/tau, y the Schmitt trigger: +1 above +beta Vs, -1 below it."""
     def solve(t_eval):
@@ -77,6 +84,7 @@ PROBLEMS = [
     ("van_der_pol", van_der_pol, None),
     ("relaxation_oscillator", relaxation, None),
     ("draining_tank", draining_tank, None),
+    ("dilution", dilution, None),
 ]
 
 
@@ -106,6 +114,17 @@ def test_scaled_textbook_problem_matches_scipy(tmp_path, patches_dir, name, refe
     for n in names:
         err = np.max(np.abs(run.trace(n) - ref[n])) / scales[n]
         assert err < TOL, (name, n, err)
+
+
+def test_dilution_follows_the_closed_form(tmp_path, patches_dir):
+    """c = c0 V0 / (V0 + q_f t): the division circuit against the exact answer."""
+    sc = scale_file(str(patches_dir / "dilution.problem"))
+    path = tmp_path / "d.patch"
+    path.write_text(sc.patch, encoding="utf-8")
+    assert " hg " in sc.patch and "division by V" in sc.patch
+    run = eai680.run(str(path))
+    exact = 50 * 2 / (2 + 0.4 * run.t)
+    assert np.max(np.abs(run.trace("c") - exact)) / 60 < TOL
 
 
 def test_relaxation_period_is_the_textbook_one(tmp_path, patches_dir):

@@ -4,8 +4,8 @@ The right-hand side of every problem equation (a syntax tree from emulator/expr.
 expanded into a sum of Terms. A term's coefficient is a Mono, a product and quotient of
 parameter atoms (names, numbers, or a parameter-only sub-expression such as sqrt(rho)
 kept whole), which is what becomes a pot grouping; its factor is the signal part, a
-tuple of Sig: a variable, sgn/abs/sqrt of a variable, sin or cos of omega*t, or a
-limiter max(L, 0) / min(L, 0). Only what the EAI 680's elements can mechanize is
+tuple of Sig: a variable, sgn/abs/sqrt of a variable, 1/variable, sin or cos of
+omega*t, or a limiter max(L, 0) / min(L, 0). Only what the EAI 680's elements can mechanize is
 accepted; anything else is an AlgebraError naming the column and the reason.
 
 Own code rather than a computer-algebra package: the equations are sums of monomial
@@ -89,7 +89,7 @@ def atom_value(atom: str, values: dict) -> float:
 
 @dataclass(frozen=True)
 class Sig:
-    """A signal factor. kind: var, sgn, abs, sqrt, sqrtabs (of ``name``); sin, cos (of
+    """A signal factor. kind: var, sgn, abs, sqrt, sqrtabs, inv (1/``name``); sin, cos (of
     ``omega`` * t, omega a Mono); limit (``op`` max or min of ``terms`` and 0)."""
 
     kind: str
@@ -103,6 +103,8 @@ class Sig:
             return self.name
         if self.kind in ("sin", "cos"):
             return f"{self.kind}({self.omega.text()}*t)"
+        if self.kind == "inv":
+            return f"(1/{self.name})"
         if self.kind == "sqrtabs":
             return f"sqrt(abs({self.name}))"
         if self.kind == "limit":
@@ -187,10 +189,13 @@ class Expander:
                 return [Term(a.coef.times(b.coef), a.factors + b.factors)
                         for a in self.expand(node.left) for b in self.expand(node.right)]
             if op is ast.Div:
+                if isinstance(node.right, ast.Name) and node.right.id in self.variables:
+                    inv = Sig("inv", node.right.id)
+                    return [Term(t.coef, t.factors + (inv,)) for t in self.expand(node.left)]
                 if not self.param_only(node.right):
-                    raise AlgebraError("division by a variable is not mechanized by the scaler "
-                                       "(a division circuit is patched by hand): divide by "
-                                       "parameters only", node.right.col_offset)
+                    raise AlgebraError("a divisor must be a parameter expression or one "
+                                       "variable (give the divisor its own variable)",
+                                       node.right.col_offset)
                 d = self.mono(node.right)
                 return [Term(t.coef.over(d), t.factors) for t in self.expand(node.left)]
             if op is ast.Pow:

@@ -184,6 +184,15 @@ class Deriver:
                 d.p(b.fb.why)
             else:
                 d.p("The maximum is the product of the two scales: no feedback pot.")
+        elif b.kind == "div":
+            w = b.arg
+            num = self.cv(b.factors[0], -sig * b.csign) if b.factors else \
+                ("[+1]" if -sig * b.csign > 0 else "[-1]")
+            d.eq(f"{out} = -{{ ({b.pot.scaled(v)}) {num} }} / {self.cv(w, -1)}     high-gain "
+                 f"amplifier {aid} with a multiplier of its output and {self.cv(w, -1)} in "
+                 "its feedback")
+            d.eq(self.pot_line(b.pot))
+            d.p(f"The divisor's computer variable must stay negative: {w} must stay positive.")
         else:
             u = b.arg
             what = f"|{u}|" if b.kind == "ssqrt" else u

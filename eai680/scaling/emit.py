@@ -268,6 +268,17 @@ class Emitter:
                  f"sqrt(|{b.arg}|) sgn {b.arg}")
         self._final(b, sid)
 
+    def block_div(self, b):
+        """A high-gain amplifier with a multiplier in its feedback: out = S / (g v), v < 0."""
+        s = self.plan.sigma[b.var]
+        d = -s * b.csign
+        src = self.var(b.factors[0], d) if b.factors else ("+1" if d > 0 else "-1")
+        aid, mid = self.main[b.var], self.new("M")
+        ins = self.pot(b.pot, src, b.pot.why) if b.pot is not None else src
+        self.add(aid, "hg", [f"in={ins}", f"fb={mid}", self.label(b.var, s)],
+                 f"division by {b.arg} (which must stay positive)")
+        self.add(mid, "mul", [f"x={aid}", f"y={self.var(b.arg, -1)}"])
+
     def block_template(self, b):
         t = b.template
         f = t["fields"]

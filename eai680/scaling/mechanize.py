@@ -12,6 +12,8 @@ Each equation becomes one block, the amplifier that produces its variable:
                               feedback, then a pot and a summer (``sqrt``);
 * ``v = c*sqrt(abs(u))*sgn(u)``  the same after an absolute value, with a switch on the
                               sign of u (``ssqrt``);
+* ``v = c*u/w`` or ``c/w``    a high-gain amplifier with a multiplier of its output and
+                              -w in its feedback (``div``; w must stay positive);
 * a template input            the thesis's ramp/step/sawtooth circuit (``template``).
 
 A term of a sum reads a signal: the reference, a variable, abs(u), sgn(w)*u (a D/A switch
@@ -333,11 +335,11 @@ def _block(pl: Planner, plan: Plan, q) -> None:
     v = problem.variables[q.target]
     terms = pl.ex.expand(q.value.expr.tree)
     col = q.value.col
-    special = [t for t in terms if any(s.kind in ("sqrt", "sqrtabs") for s in t.factors)
+    special = [t for t in terms if any(s.kind in ("sqrt", "sqrtabs", "inv") for s in t.factors)
                or sum(s.kind == "var" for s in t.factors) == 2]
     if special:
         if q.derivative or len(terms) != 1:
-            raise AlgebraError("a product or a square root must be the whole right-hand side of "
+            raise AlgebraError("a product, square root or quotient must be the whole right-hand side of "
                                "its own algebraic equation (give it a variable with a maximum)",
                                0)
         _special_block(pl, plan, q, v, terms[0])
@@ -427,6 +429,20 @@ def _special_block(pl: Planner, plan: Plan, q, v, t: Term) -> None:
                         f"{fb.text()} makes it [{q.target}/{v.scale}]")
             if b.fb.top > 1:
                 b.fb.flags.append(f"raise the maximum of {q.target} so that {fb.text()} <= 1")
+        plan.blocks[q.target] = b
+        return
+    inv = [s for s in f if s.kind == "inv"]
+    if inv:
+        if len(inv) != 1 or len(vars_) > 1 or len(f) != 1 + len(vars_):
+            raise AlgebraError("a quotient is mechanized as c*u/w or c/w, u and w variables "
+                               "(a division circuit)", 0)
+        w = inv[0].name
+        su = pl.p.variables[vars_[0]].scale if vars_ else None
+        sw = pl.p.variables[w].scale
+        mono = Mono(1, ((su,) if su else ()) + c.num, (v.scale, sw) + c.den).cancel()
+        b = Block(q.target, "div", v.scale, q, csign=sign, arg=w,
+                  factors=tuple(vars_), pot=make_pot(mono, plan.values))
+        b.pot.levers = (((su, 1),) if su else ()) + ((v.scale, -1), (sw, -1))
         plan.blocks[q.target] = b
         return
     roots = [s for s in f if s.kind in ("sqrt", "sqrtabs")]
@@ -519,7 +535,7 @@ def _check_loops(pl: Planner, plan: Plan) -> None:
 
 
 # ------------------------------------------------------------------ signs
-FREE_KINDS = ("sum", "int", "potfb", "ssqrt")
+FREE_KINDS = ("sum", "int", "potfb", "ssqrt", "div")
 
 
 def _out_sign(plan: Plan, sigma: dict, var: str) -> int:
@@ -556,6 +572,10 @@ def demands(plan: Plan, sigma: dict):
             ins(b, s, var)
         elif b.kind == "sqrt":
             out.append((("var", b.arg), 1, var))
+        elif b.kind == "div":
+            out.append((("var", b.arg), -1, var))          # the divisor, negative
+            if b.factors:
+                out.append((("var", b.factors[0]), -s * b.csign, var))
     return out
 
 
