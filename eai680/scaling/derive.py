@@ -140,9 +140,11 @@ class Deriver:
                 "(1/B_s) dx/dT.")
             return
         sg = plan.suggestion
+        what = ("the largest eigenvalue magnitude" if sg.source == "eigenvalue"
+                else "a sine generator frequency")
+        eig = ", ".join(f"{complex(e):.3g}" for e in sg.eigenvalues) or "none"
         d.p(f"No B_s given. Linearised at the initial state, the problem's fastest rate is "
-            f"{sg.rate:.4g} rad/s ({'the largest eigenvalue magnitude' if sg.source == 'eigenvalue' else 'a sine generator frequency'}"
-            f"; eigenvalues {', '.join(f'{complex(e):.3g}' for e in sg.eigenvalues) or 'none'}).")
+            f"{sg.rate:.4g} rad/s ({what}; eigenvalues {eig}).")
         d.p(f"B_s = {sg.B_s:g} is the power of ten that brings that rate to at most "
             f"10 rad/s of computer time ({sg.rate / sg.B_s:.3g} rad/s, a period of "
             f"{6.283 * sg.B_s / sg.rate if sg.rate else float('inf'):.3g} computer seconds), "
@@ -273,9 +275,10 @@ class Deriver:
             iid = self.em.inverters.get(key, "?")
             name = key[1]
             lhs = [self.plan.blocks[w].eq.lhs for w in sorted(who)]
+            both = any(self._sgn_use(w, name) for w in who)
             d.p(f"Inverter {iid}: {self._neg(key)}, because {' and '.join(lhs)} "
-                f"need{'s' if len(lhs) == 1 else ''} the other sign" + (" (a switch on a sign needs both)"
-                                          if any(self._sgn_use(w, name) for w in who) else ""))
+                f"need{'s' if len(lhs) == 1 else ''} the other sign"
+                + (" (a switch on a sign needs both)" if both else ""))
 
     def _neg(self, key) -> str:
         if key[0] == "var":

@@ -194,7 +194,8 @@ class Emitter:
                 self.inv[("var", v)] = self.new("A")
         for v in order:
             b = plan.blocks[v]
-            head = f"{b.eq.lhs} = {b.eq.value.text}" if b.eq else f"{v}: {self.p.inputs[v].kind} input"
+            head = (f"{b.eq.lhs} = {b.eq.value.text}" if b.eq
+                    else f"{v}: {self.p.inputs[v].kind} input")
             self.section(head + (f"    ({b.eq.comment})" if b.eq and b.eq.comment else ""))
             getattr(self, f"block_{b.kind}")(b)
             if ("var", v) in plan.inverters:
@@ -290,7 +291,8 @@ class Emitter:
             alt = "alt=" + self.pot(t["reverse"], "+1", "reverse rate (sawtooth)")
         cmp_id = self.new("C")
         sw = self.new("S")
-        self.add(sw, "switch", [f"in={rate}", alt, f"ctl=!{cmp_id}"], "the rate until the ramp is done")
+        self.add(sw, "switch", [f"in={rate}", alt, f"ctl=!{cmp_id}"],
+                 "the rate until the ramp is done")
         ic = ""
         if "step" in t:
             ic = "ic=" + self.pot(t["step"], "-1", "step size, as the IC")

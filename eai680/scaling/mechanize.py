@@ -339,9 +339,9 @@ def _block(pl: Planner, plan: Plan, q) -> None:
                or sum(s.kind == "var" for s in t.factors) == 2]
     if special:
         if q.derivative or len(terms) != 1:
-            raise AlgebraError("a product, square root or quotient must be the whole right-hand side of "
-                               "its own algebraic equation (give it a variable with a maximum)",
-                               0)
+            raise AlgebraError("a product, square root or quotient must be the whole "
+                               "right-hand side of its own algebraic equation (give it a "
+                               "variable with a maximum)", 0)
         _special_block(pl, plan, q, v, terms[0])
         return
     kind = "int" if q.derivative else "sum"
