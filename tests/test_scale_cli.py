@@ -1,7 +1,12 @@
-"""eai680 scale as a command: formats, the patch it writes, a pot it cannot set."""
+"""eai680 scale as a command: formats, the patch it writes, a pot it cannot set; the
+input kinds."""
 from __future__ import annotations
 
+import numpy as np
+import pytest
+
 import eai680
+from eai680.scaling.scale import scale_file
 
 
 def test_markdown_derivation(cli, patches_dir):
@@ -42,3 +47,30 @@ def test_sign_of_a_multiplier_is_refused(cli, tmp_path):
                  "[equations]\nq = x*x\nd(x)/dt = -q\n")
     rc, _, err = cli("scale", p)
     assert rc == 2 and "m.problem:3:1: sign= of 'q': the output sign of a mul" in err
+
+
+def _triangle(t, rate, amp):
+    period = 2 * amp / rate
+    ph = np.mod(t, period) * rate
+    return np.where(ph <= amp, ph, 2 * amp - ph)
+
+
+@pytest.mark.parametrize("kind, exact", [
+    ("ramp rate=2 stop=0.5", lambda t: np.minimum(2 * t, 0.5)),
+    ("ramp rate=-2 stop=0.5", lambda t: -np.minimum(2 * t, 0.5)),
+    ("step size=0.5", lambda t: 0.5 + 0 * t),
+    ("sawtooth rate=2 amplitude=0.5", lambda t: _triangle(t, 2, 0.5)),
+])
+def test_input_kinds_give_the_template_signals(tmp_path, kind, exact):
+    """A lag driven by each input kind; the input's trace against its closed form (the
+    ramp's end and the sawtooth's reversals are located events: exact to solver error)."""
+    p = tmp_path / "lag.problem"
+    p.write_text("[machine]\nuntil = 1.5\nsample = 0.001\n[parameters]\ntau = 0.1 unit=s\n"
+                 f"[variables]\nX unit=m max=0.6\ny unit=m max=0.6\n[inputs]\nX {kind}\n"
+                 "[equations]\nd(y)/dt = (X - y)/tau\n")
+    sc = scale_file(str(p))
+    out = tmp_path / "lag.patch"
+    out.write_text(sc.patch)
+    r = eai680.run(str(out))
+    assert r.overloads == []
+    assert np.max(np.abs(r.trace("X") - exact(r.t))) / 0.6 < 1e-6

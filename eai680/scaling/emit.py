@@ -285,10 +285,11 @@ class Emitter:
         f = t["fields"]
         aid = self.main[b.var]
         s = b.scale
-        rate = self.pot(t["rate"], "-1", "ramp rate")
+        # the rate pots feed a switch; a gain-10 division is the ramp integrator's input gain
+        rate = self.pot(t["rate"], "-1", "ramp rate").split(":")[0]
         alt = ""
         if "reverse" in t:
-            alt = "alt=" + self.pot(t["reverse"], "+1", "reverse rate (sawtooth)")
+            alt = "alt=" + self.pot(t["reverse"], "+1", "reverse rate (sawtooth)").split(":")[0]
         cmp_id = self.new("C")
         sw = self.new("S")
         self.add(sw, "switch", [f"in={rate}", alt, f"ctl=!{cmp_id}"],
