@@ -121,8 +121,11 @@ def test_derivation_prints_appendix_c_scaled_equations(scaled):
 
 def test_derivation_states_the_gain_ten_decision_and_the_inverters(scaled):
     text = scaled.derivation("appendix-c")
-    assert "= 600*A/(10*m*B_s*10) = 0.9231   (the grouping is 9.231 here" in text
-    assert "> 1, so divided by ten, into a gain-10 input" in text
+    assert ("P011 = 600*A/(10*m*B_s*10) = 0.9231   (the grouping is 9.231: above 1, so "
+            "divided by ten, into a gain-10 input)") in text
+    b_ext = scaled.derivation("B-extension")
+    assert ("= 600*A/(10*m*B_s*10) = 0.4615   (the grouping is 4.615, and 9.231 in case "
+            "appendix-c: above 1, so divided by ten, into a gain-10 input)") in b_ext
     inv = [ln for ln in text.splitlines() if ln.strip().startswith("Inverter")]
     assert len(inv) == 2                       # [P_L/600] and [Q_L/4], as in Appendix C
     assert any("[P_L/600]" in ln and "a switch on a sign needs both" in ln for ln in inv)

@@ -88,8 +88,12 @@ class Deriver:
         val = pot.values[self.case]
         line = f"{pot.id} = {self.grouping_text(pot)} = {val:.4f}"
         if pot.gain == "10":
-            line += (f"   (the grouping is {pot.undivided[self.case]:.4g} here and reaches "
-                     f"{max(pot.undivided.values()):.4g} in some case: > 1, so divided by ten, "
+            here = pot.undivided[self.case]
+            top_case = max(pot.undivided, key=lambda c: pot.undivided[c])
+            top = pot.undivided[top_case]
+            where = "" if top == here else (f", and {top:.4g} in case "
+                                            f"{top_case or '(none)'}")
+            line += (f"   (the grouping is {here:.4g}{where}: above 1, so divided by ten, "
                      "into a gain-10 input)")
         elif pot.gain in ("fb", "ic"):
             line += f"   ({role or pot.gain})"
@@ -215,7 +219,8 @@ class Deriver:
         for i in b.ins:
             g = self._undivided(i, b)
             free.append(f"{'-' if i.csign < 0 else '+'} ({g}) {self.src_text(i.src, 1)}")
-        rhs = " ".join(free).lstrip("+ ")
+        rhs = " ".join(free)
+        rhs = rhs[2:] if rhs.startswith("+ ") else "-" + rhs[2:] if rhs.startswith("- ") else rhs
         if b.kind == "int":
             d.eq(f"{lhs} = (1/(B_s*{scale})) d{b.var}/dt = {rhs}")
         else:
@@ -242,9 +247,22 @@ class Deriver:
         for i in b.ins:
             if i.pot is not None:
                 d.eq(self.pot_line(i.pot))
+        for w in sorted({i.src[1] for i in b.ins if i.src[0] in ("sgn", "sgnvar")}):
+            d.eq(self.comparator_line(w))
         if b.ic is not None:
             d.eq(self.pot_line(b.ic, "initial condition: the integrator starts at minus its "
                                      "IC input"))
+
+    def comparator_line(self, w: str) -> str:
+        """sgn w: a comparator on w's computer variable, with its hysteresis in MU."""
+        cid = self.em.comparators.get(w, "?")
+        var = self.p.variables[w]
+        line = f"{cid}: comparator on {self.cv(w, self.plan.sigma[w])}, sgn {w} by a D/A switch"
+        if var.hysteresis is not None:
+            h = var.hysteresis.expr.evaluate(self.v)
+            line += (f"; hysteresis {var.hysteresis.text} = {h:.4g} {var.unit}, "
+                     f"{h / self.v[var.scale]:.4g} MU")
+        return line
 
     def _undivided(self, i, b) -> str:
         if b.kind == "potfb":

@@ -32,6 +32,7 @@ class Emitted:
     main: dict                      # variable -> id of the amplifier carrying it
     inverters: dict                 # signal key -> inverter id
     sine_names: dict                # omega text -> (sin name, cos name)
+    comparators: dict               # variable -> comparator id of its sign
 
 
 def fmt_num(x: float) -> str:
@@ -202,7 +203,7 @@ class Emitter:
                 s = plan.sigma[v]
                 self.add(self.inv[("var", v)], "sum", [f"in={self.main[v]}", self.label(v, -s)],
                          "inverter")
-        return Emitted(self.lines, self.main, self.inv, self.sine_names)
+        return Emitted(self.lines, self.main, self.inv, self.sine_names, self.cmp_id)
 
     def block_sum(self, b):
         s = self.plan.sigma[b.var]
