@@ -44,7 +44,8 @@ class Doc:
             if kind == "h":
                 out += ["", f"## {text}", ""] if fmt == MD else ["", text, "-" * len(text)]
             elif kind == "p":
-                out += [text, ""] if fmt == MD else [f"  {text}"]
+                out += ([text.replace("\n", " "), ""] if fmt == MD
+                        else [f"  {line}" for line in text.split("\n")])
             else:
                 out.append(f"    {text}")
         if in_code:
@@ -104,8 +105,8 @@ class Deriver:
         d = Doc()
         plan, p = self.plan, self.p
         d.h(f"Scaling {p.path}" + (f", case {self.case}" if self.case else ""))
-        for line in p.header:
-            d.p(line)
+        if p.header:
+            d.p("\n".join(p.header))
         self.variables(d)
         self.time(d)
         d.h("Equations in computer variables and computer time")
