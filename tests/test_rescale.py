@@ -104,3 +104,21 @@ def test_nothing_to_rescale(cli, write_patch):
     """)
     rc, out, _ = cli("rescale", path)
     assert rc == 0 and "nothing overloaded" in out and "no scale to change" in out
+
+
+def test_an_overload_without_a_free_scale_is_reported_and_exits_1(cli, write_patch):
+    """[x/s_x] with s_x = 2*s_y (a derived scale) overloads: nothing can be proposed."""
+    path = write_patch("""
+        [machine]
+        until = 2
+        time_scale = 1
+        [parameters]
+        s_y = 0.25
+        s_x = 2*s_y
+        [elements]
+        P001 pot in=-1 k=0.9
+        A001 int in=P001 label=[x/s_x]
+    """)
+    rc, out, _ = cli("rescale", path)
+    assert rc == 1
+    assert "overloaded: A001 [x/s_x]" in out and "no scale to change" in out
