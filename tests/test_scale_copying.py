@@ -181,8 +181,11 @@ def test_runs_match_the_hand_patch_early(generated, case):
         {o.label.replace("-", "") for o in b.overloads if o.label}
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("case", CASES)
+FULL_DEFAULT = ("appendix-c", "B-retraction")     # the rest full-length with -m slow
+
+
+@pytest.mark.parametrize("case", [c if c in FULL_DEFAULT else pytest.param(
+    c, marks=pytest.mark.slow) for c in CASES])
 def test_runs_match_the_hand_patch_full_length(generated, case):
     a = eai680.run(HAND, case=case)
     b = eai680.run(generated, case=case)
