@@ -344,8 +344,9 @@ def _param_line(a) -> str:
 def patch_text(plan: Plan, em: Emitted, ex: Expander, source: str, bs_note: str) -> str:
     """The whole patch file."""
     p = plan.problem
-    out = [f"# Scaled by `eai680 scale {source}`: edit the problem and scale again rather than",
-           "# this file by hand (eai680 set and eai680 rescale keep it consistent).", "#"]
+    out = [f"# Scaled by `eai680 scale {source}`.",
+           "# Edit the problem and scale again rather than this file by hand (eai680 set and",
+           "# eai680 rescale keep it consistent).", "#"]
     out += [f"# {h}" if h else "#" for h in p.header]
     out += ["", "[machine]"]
     params = {a.name for a in p.parameters}
