@@ -23,7 +23,8 @@ from hypothesis import strategies as st
 from eai680.blocks import KINDS
 from eai680.emulator.compile import compile_patch
 from eai680.emulator.expr import ExprError, FUNCTIONS, parse_expr
-from eai680.emulator.patchfile import MACHINE_KEYS, parse_text
+from eai680.emulator.patchfile import parse_text
+from eai680.emulator.settings import BY_NAME as MACHINE_SETTINGS
 from eai680.emulator.solver import simulate
 from eai680.errors import EmulatorError, PatchErrors
 from eai680.tools.cli import main
@@ -52,7 +53,7 @@ IDS = ["A001", "A002", "A003", "P001", "P002", "P003", "M01", "M02", "C01", "C02
 SOURCES = IDS + ["+1", "-1", "+REF", "-REF", "A099", "a01", "", "C01:10"]
 NUMBERS = ["0", "0.5", "1", "-1", "10", "2", "1e-3", "0.0099", "1e400", "-0", "1/0", "pi",
            "a", "b", "sqrt(a)", "a if a > 0 else b", "(", "x.y", "__import__('os')"]
-NAMES = ["a", "b", "zz"] + list(MACHINE_KEYS)
+NAMES = ["a", "b", "zz"] + list(MACHINE_SETTINGS)
 
 
 def _value(ftype):

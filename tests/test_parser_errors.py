@@ -320,21 +320,13 @@ def test_unknown_source_of_abs_or_dead_zone(diagnostics_of, line, col):
                  "or +1 / -1)")]
 
 
-def test_patch_format_doc_lists_every_kind_and_machine_setting():
-    """docs/PATCH_FORMAT.md carries every kind's syntax line verbatim and every machine
-    setting, so the reference cannot silently fall behind the parser."""
+def test_patch_format_doc_lists_every_kind():
+    """docs/PATCH_FORMAT.md carries every kind's syntax line verbatim, so the reference
+    cannot silently fall behind the parser (the machine settings: tests/test_settings.py)."""
     from pathlib import Path
 
     from eai680.blocks import KINDS
-    from eai680.emulator.patchfile import MACHINE_KEYS
-    from eai680.emulator.resolve import MACHINE_DEFAULTS
 
     doc = (Path(__file__).resolve().parent.parent / "docs" / "PATCH_FORMAT.md").read_text()
     for kind in KINDS.values():
         assert f"    {kind.syntax}\n" in doc, kind.keyword
-    rows = {line.split("|")[1].strip().strip("`"): line.split("|")[3].strip()
-            for line in doc.splitlines() if line.startswith("| `")}
-    assert set(MACHINE_KEYS) <= set(rows)
-    for key, default in MACHINE_DEFAULTS.items():
-        if default is not None:
-            assert float(rows[key].split()[0]) == default, key

@@ -14,7 +14,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 import eai680
-from eai680.tools.run_cmd import check_patch
+from eai680.emulator.api import check
 
 TEXTBOOK = ["integrator_chain", "sine_generator", "first_order_decay", "mass_spring",
             "bouncing_ball"]
@@ -23,7 +23,7 @@ TEXTBOOK = ["integrator_chain", "sine_generator", "first_order_decay", "mass_spr
 @pytest.mark.parametrize("name", TEXTBOOK)
 def test_textbook_patch_checks_clean(patches_dir, name):
     """No errors and no warnings in any case (unused outputs, low pots, ...)."""
-    assert [str(d) for d in check_patch(str(patches_dir / f"{name}.patch"))] == []
+    assert [str(d) for d in check(str(patches_dir / f"{name}.patch"))[1]] == []
 
 
 STATIC_POINTS = {   # integrators held at test values (problem units), besides the IC

@@ -3,44 +3,107 @@
     patch = load("patches/copying_system.patch")        # parse (raises PatchErrors)
     r = run(patch, case="B-extension", set={"P_s": 1000}, until=0.3)
     r.t, r.trace("e"), r.mu("A012"), r.overloads        # numpy arrays and records
+
+This module is the one entry to the engine: the ``eai680`` command's subcommands call
+these functions (and the edit functions re-exported below), never the compiler.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from ..errors import UsageError
+from ..errors import PatchErrors, UsageError, merge_cases
+from . import static
 from .compile import CompiledModel, compile_patch as _compile
+from .edit import parse_items, semantic_diff, set_values, settings_diff
 from .patchfile import Patch, parse_file
-from .resolve import parse_overrides
+from .resolve import API_WORDS, CLI_WORDS, configurations, default_case, parse_overrides
 from .solver import RunResult, simulate
+
+__all__ = ["load", "compile_patch", "check", "run", "Run", "default_case", "configurations",
+           "set_values", "parse_items", "semantic_diff", "settings_diff", "API_WORDS",
+           "CLI_WORDS"]
 
 
 def load(path: str) -> Patch:
-    """Parse a patch file into plain data; raises PatchErrors or UsageError."""
+    """Parse the patch file at ``path`` into plain data (``patch.to_dict()`` is JSON-ready).
+
+    Raises PatchErrors (every syntax problem, with file:line:col) or UsageError (a
+    missing, binary or oversized file).
+    """
     return parse_file(path)
 
 
-def compile_patch(patch, case: str | None = None, set: dict | list | None = None,
-                  until: float | None = None) -> CompiledModel:
+def _items(set, words) -> list:
+    """``set`` as a list of (name, value) pairs or "NAME=VALUE" strings."""
+    if set is None:
+        return []
+    if isinstance(set, str):
+        return [set]            # one "NAME=VALUE", not a sequence of characters
+    if isinstance(set, dict):
+        return list(set.items())
+    if isinstance(set, (list, tuple)):
+        return list(set)
+    raise UsageError(f"{words['set']}: expected a dict {{name: value}}, a list of "
+                     f"'NAME=VALUE' strings or one such string, got {type(set).__name__}")
+
+
+def compile_patch(patch, case: str | None = None, set=None, until: float | None = None, *,
+                  words: dict = API_WORDS) -> CompiledModel:
     """Compile ``patch`` (a Patch or a path) for ``case`` with ``set`` overrides.
 
-    ``set`` maps a parameter, pot id or machine setting to a number or expression
-    text (or is a list of "NAME=VALUE" strings); ``until`` is problem seconds.
+    ``case``: a case name (None: the patch's default_case, or none). ``set``: a dict
+    mapping a parameter, pot id or machine setting to a number or expression text, a
+    list of "NAME=VALUE" strings, or one such string. ``until``: the run length in
+    problem seconds. ``words``: how messages name these arguments (the eai680 command
+    passes CLI_WORDS, so its messages say --set and --until).
+
+    Raises PatchErrors (every problem of this configuration) or UsageError.
     """
     if isinstance(patch, str):
         patch = load(patch)
-    items = list(set.items()) if isinstance(set, dict) else list(set or [])
-    overrides = parse_overrides(items)
+    overrides = parse_overrides(_items(set, words), words)
     if until is not None:
-        import math
-        if not (until > 0 and math.isfinite(until)):
-            raise UsageError(f"--until {until}: expected a positive number of problem seconds")
-        overrides["until"] = parse_overrides([("until", repr(float(until)))])["until"]
+        try:
+            ok = until > 0 and math.isfinite(until)
+        except TypeError:
+            ok = False
+        if not ok:
+            raise UsageError(f"{words['until']} {until}: expected a positive number of problem "
+                             "seconds")
+        overrides.update(parse_overrides([("until", repr(float(until)))], words))
     return _compile(patch, case, overrides)
 
 
+def check(patch) -> tuple[Patch, list]:
+    """Every problem of ``patch`` (a Patch or a path) in every configuration it can run in
+    (each case, and no case when there is no default_case): (patch, diagnostics).
+
+    A problem found in several configurations is listed once; one found in all of them
+    carries no case suffix. The [equations] are checked too (static.equation_diagnostics).
+    Errors and warnings both; a syntax error raises PatchErrors.
+    """
+    if isinstance(patch, str):
+        patch = load(patch)
+    configs = configurations(patch)
+    found = []
+    for case in configs:
+        try:
+            found += _compile(patch, case).diagnostics
+        except PatchErrors as exc:
+            found += exc.diagnostics
+    return patch, merge_cases(found, configs) + static.equation_diagnostics(patch)
+
+
 class Run:
-    """A finished run: samples, labelled traces in problem units, overloads."""
+    """A finished run: samples, labelled traces in problem units, overloads.
+
+    ``t`` / ``T``: problem and computer time of each sample (numpy arrays);
+    ``trace(label)``: a labelled variable in problem units; ``mu(element)``: an element
+    output in machine units; ``peak(element)``: its largest magnitude; ``overloads``,
+    ``events``, ``halted``: what happened during the run.
+    """
 
     def __init__(self, result: RunResult):
         self.result = result
@@ -50,7 +113,8 @@ class Run:
         self._labels = {name: (sig, f) for name, sig, f in self.model.label_columns()}
 
     @property
-    def labels(self):
+    def labels(self) -> list:
+        """The names trace() accepts: every labelled variable of the patch."""
         return list(self._labels)
 
     def trace(self, name: str) -> np.ndarray:
@@ -60,28 +124,56 @@ class Run:
         sig, f = self._labels[name]
         return self.result.Y[:, sig] * f
 
+    def _signal(self, element: str) -> int:
+        if element in self.model.sig_index and element != "+1":
+            return self.model.sig_index[element]
+        hint = ""
+        if element in self._labels:
+            owner = self.model.signals[self._labels[element][0]]
+            hint = f"; '{element}' is the label of {owner}: use {owner}, or trace('{element}')"
+        ids = [s for s in self.model.signals if s != "+1"]
+        raise KeyError(f"no element '{element}' with an analog output{hint} (elements: "
+                       f"{', '.join(ids)})")
+
     def mu(self, element: str) -> np.ndarray:
-        """An element's output in machine units."""
-        return self.result.Y[:, self.model.sig_index[element]]
+        """An element's output in machine units, e.g. mu("A012")."""
+        return self.result.Y[:, self._signal(element)]
 
     def peak(self, element: str) -> float:
-        return float(self.result.peaks[self.model.sig_index[element]])
+        """The largest magnitude an element's output reached during the run, in MU."""
+        return float(self.result.peaks[self._signal(element)])
 
     @property
     def overloads(self):
+        """[Overload(element, label, first_T, first_t, peak_MU, time_over)], one per
+        amplifier whose output magnitude exceeded the overload threshold."""
         return self.result.overloads
 
     @property
     def events(self):
+        """The switching events located during the run (comparators, limiter corners...)."""
         return self.result.events
 
     @property
     def halted(self):
+        """True when the run dropped to HOLD at the first overload (machine ``halt = 1``)."""
         return self.result.halted
 
 
-def run(patch, case: str | None = None, set: dict | list | None = None,
-        until: float | None = None) -> Run:
-    """Compile and run; returns a Run."""
-    model = patch if isinstance(patch, CompiledModel) else compile_patch(patch, case, set, until)
-    return Run(simulate(model))
+def run(patch, case: str | None = None, set=None, until: float | None = None, *,
+        words: dict = API_WORDS) -> Run:
+    """Compile and run ``patch`` (a Patch, a path, or a CompiledModel); return a Run.
+
+    ``case``, ``set`` and ``until`` are as for compile_patch. A CompiledModel is already
+    fixed to one case and its settings, so it is run as it is: giving it ``case``,
+    ``set`` or ``until`` is refused (compile the Patch again for each variant instead).
+    """
+    if isinstance(patch, CompiledModel):
+        given = [n for n, v in (("case", case), ("set", set), ("until", until))
+                 if v is not None and not (n == "set" and not v)]
+        if given:
+            raise UsageError(f"run(model, {'=..., '.join(given)}=...): a compiled model is "
+                             "fixed to one case and its settings and would ignore them; pass "
+                             "the patch (a Patch or a path) to run a variant")
+        return Run(simulate(patch))
+    return Run(simulate(compile_patch(patch, case, set, until, words=words)))

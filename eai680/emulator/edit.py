@@ -26,8 +26,11 @@ from ..blocks.base import Choice, Conn, ExprField, Label, LogicRef, Points
 from ..errors import Diagnostic, PatchErrors, UsageError
 from .compile import compile_patch
 from .expr import Expr, ExprError, parse_expr
-from .files import atomic_write
-from .patchfile import _FIELD_SPLIT, MACHINE_KEYS, NAME_RE, Patch, parse_text, read_text
+from . import settings
+from .files import atomic_write, check_replaceable, remove_stale_temporaries
+from .patchfile import (_FIELD_SPLIT, ELEMENT, MACHINE, NAME_RE, PARAMETER, POT, Patch,
+                        parse_text, read_text, split_lines)
+from .resolve import configurations
 
 LOCK_PREFIX, LOCK_SUFFIX = ".", ".lock"   # lock file: .NAME.patch.lock beside the patch
 _HEADER_RE = re.compile(r"^\s*\[")
@@ -40,6 +43,7 @@ class Change:
     line: int         # 1-based line in the edited file
     old: str | None   # None: a new line was added
     new: str
+    kept_by: tuple = ()  # cases that set the name themselves (a base edit does not reach them)
 
     def __str__(self) -> str:
         if self.old is None:
@@ -82,8 +86,8 @@ def patch_lock(path: str):
     finally:
         try:
             os.unlink(lp)
-        except FileNotFoundError:
-            pass
+        except OSError:
+            pass      # gone already, or a folder we may not write in: the lock still ends
         os.close(fd)
 
 
@@ -108,7 +112,8 @@ def _check_value(name: str, value: str) -> None:
         raise UsageError(f"{name}=: expected a value")
     if any(c in value for c in "#\n\r"):
         raise UsageError(f"{name}={value}: a value cannot contain '#' or a line break")
-    if name == "default_case":
+    s = settings.setting(name)
+    if s is not None and s.form != settings.NUMBER:
         return
     try:
         parse_expr(value)
@@ -191,21 +196,22 @@ def _newline(lines) -> str:
 
 def plan_edits(text: str, path: str, items: list, case: str | None = None):
     """(new text, [Change]) for ``items`` [(name, value)]; raises UsageError if not possible."""
+    bom = "\ufeff" if text.startswith("\ufeff") else ""   # kept as it was
+    text = text[len(bom):]
     patch = parse_text(text, path)
-    lines = text.splitlines(keepends=True)
+    lines = split_lines(text, keepends=True)
     nl = _newline(lines)
     replace: dict = {}     # line index -> (start, end, new)
     inserts: list = []     # (index to insert before, text, Change)
     changes: list = []
-    params = {a.name for a in patch.parameters}
-    pots = {e.id for e in patch.elements if e.kind == "pot"}
     if case is not None and case not in patch.cases:
         raise UsageError(f"{path}: no case '{case}' (cases: {', '.join(patch.cases) or 'none'})")
     for name, value in items:
         _check_value(name, value)
+        kind = patch.name_kind(name)
+        if kind not in (PARAMETER, POT, MACHINE):
+            raise UsageError(_not_settable(patch, name))
         if case is not None:
-            if name not in params and name not in pots and name not in MACHINE_KEYS:
-                raise UsageError(_not_settable(patch, name))
             c = patch.cases[case]
             a = c.get(name)
             where = f"[case {case}]"
@@ -219,18 +225,18 @@ def plan_edits(text: str, path: str, items: list, case: str | None = None):
                 inserts.append((at, _new_assignment_line(lines, c.assignments, name, value, nl),
                                 Change(name, where, at + 1, None, value)))
             continue
-        if name in params:
+        if kind == PARAMETER:
             a = patch.parameter(name)
             s, e = _value_span_assignment(lines, a, name)
             replace[a.loc.line - 1] = (s, e, value)
             changes.append(Change(name, "[parameters]", a.loc.line, a.text, value))
-        elif name in pots:
+        elif kind == POT:
             d = patch.element(name)
             s, e = _value_span_k(lines, d)
             replace[d.loc.line - 1] = (s, e, value)
             changes.append(Change(name, f"element {name} k", d.loc.line, d.fields["k"].expr.text,
                                   value))
-        elif name in MACHINE_KEYS:
+        else:
             a = patch.machine_setting(name)
             if a is not None:
                 s, e = _value_span_assignment(lines, a, name)
@@ -246,8 +252,6 @@ def plan_edits(text: str, path: str, items: list, case: str | None = None):
                 block = f"[machine]{nl}{name} = {value}{nl}{nl}"
                 inserts.append((at, block, Change(name, "[machine] (new section)", at + 2, None,
                                                   value)))
-        else:
-            raise UsageError(_not_settable(patch, name))
     for i, (s, e, value) in replace.items():
         lines[i] = _replace_span(lines[i], s, e, value)
     groups: dict = {}
@@ -266,12 +270,12 @@ def plan_edits(text: str, path: str, items: list, case: str | None = None):
             lines[-1] += nl
         lines[at:at] = [new for new, _ in groups[at]]
     changes.sort(key=lambda c: c.line)
-    return "".join(lines), changes
+    return bom + "".join(lines), changes
 
 
 def _not_settable(patch: Patch, name: str) -> str:
     el = patch.element(name)
-    if el is not None:
+    if patch.name_kind(name) == ELEMENT:
         art = "an" if el.kind[0] in "aeiou" else "a"
         return (f"{name} is {art} {el.kind}, not a pot: only pot settings (k=) are set this way; "
                 "edit connections by hand")
@@ -285,7 +289,7 @@ def _error_keys(text: str, path: str):
     The key is (message, text of the line), not the line number, so errors that an edit
     merely moves (a line inserted above them) are recognised as the same errors.
     """
-    lines = text.splitlines()
+    lines = split_lines(text.removeprefix("\ufeff"))
 
     def key(d):
         return d.message, lines[d.line - 1].strip() if 0 < d.line <= len(lines) else ""
@@ -295,7 +299,7 @@ def _error_keys(text: str, path: str):
     except PatchErrors as exc:
         return {key(d): d for d in exc.errors}, None
     keys: dict = {}
-    for c in list(patch.cases) or [None]:
+    for c in configurations(patch):
         try:
             compile_patch(patch, c)
         except PatchErrors as exc:
@@ -315,22 +319,32 @@ def overriding_cases(patch: Patch, name: str) -> list:
 def set_values(path: str, items: list, case: str | None = None, dry_run: bool = False):
     """Apply ``items`` [(name, value)] to the patch file at ``path``; return [Change].
 
+    The file is read once; a file that is not a regular file, is read-only, has other
+    hard links, or whose owner the rewrite could not keep is refused before anything
+    (``files.check_replaceable``), and temporaries a killed edit left are removed first.
+
     Raises UsageError (file untouched) when a name cannot be set, and PatchErrors (file
     untouched) when the edit would leave an error the file did not have.
     """
+    check_replaceable(path)
     with patch_lock(path):
+        remove_stale_temporaries(path)
         text = read_text(path)
         new_text, changes = plan_edits(text, path, items, case)
         if new_text == text:
-            return changes
-        before, _ = _error_keys(text, path)
-        after, new_patch = _error_keys(new_text, path)
-        added = [d for k, d in after.items() if k not in before]
-        if added:
-            raise PatchErrors(added)
-        _confirm(new_patch, items, case)
-        if not dry_run:
-            atomic_write(path, new_text)
+            new_patch = parse_text(text, path)
+        else:
+            before, _ = _error_keys(text, path)
+            after, new_patch = _error_keys(new_text, path)
+            added = [d for k, d in after.items() if k not in before]
+            if added:
+                raise PatchErrors(added)
+            _confirm(new_patch, items, case)
+            if not dry_run:
+                atomic_write(path, new_text)
+    if case is None:
+        for ch in changes:
+            ch.kept_by = tuple(overriding_cases(new_patch, ch.name))
     return changes
 
 

@@ -9,9 +9,11 @@ from __future__ import annotations
 
 import ast
 import math
+import re
 import warnings
 from dataclasses import dataclass, field
 
+_NOT_ASCII = re.compile(r"[^\x00-\x7f]")
 MAX_EXPR_CHARS = 500  # longer than any real pot grouping; bounds parse cost on junk
 
 
@@ -83,6 +85,12 @@ def parse_expr(text: str) -> Expr:
     """Check ``text`` and return an Expr; raise ExprError naming the column."""
     src = text.strip()
     lead = len(text) - len(text.lstrip())
+    bad = _NOT_ASCII.search(text)
+    if bad:  # Python would read a full-width 'Ｖ' as 'V' (NFKC): refuse, showing it as written
+        ch = bad.group()
+        shown = f"'{ch}' " if ch.isprintable() else ""
+        raise ExprError(f"unexpected character {shown}(U+{ord(ch):04X}): names and numbers "
+                        "are ASCII (letters, digits and _)", bad.start())
     if not src:
         raise ExprError("expected an expression, found nothing", lead)
     if len(src) > MAX_EXPR_CHARS:

@@ -1,15 +1,26 @@
-"""Reading a user's file and writing one atomically: the only two ways files are touched."""
+"""Reading a user's file and writing one atomically: the only two ways files are touched.
+
+``check_replaceable`` and ``remove_stale_temporaries`` are what an in-place edit of a
+user's file (``eai680 set``) adds: the rewrite goes through a temporary file and a
+rename, so it must first be sure that the rename keeps what the file was (its mode,
+owner and links), and it clears what a killed edit left behind.
+"""
 from __future__ import annotations
 
 import os
+import re
+import stat
 import tempfile
 
 from ..errors import UsageError
 
+TMP_PREFIX = ".tmp-"   # atomic_write's temporaries: .tmp-XXXXXXXX-NAME beside NAME
+
 
 def read_bytes(path: str, limit: int, what: str) -> bytes:
-    """Read at most ``limit`` bytes of a user's file; a missing or unreadable file, or a
-    directory, is a UsageError naming the file and what was expected (``what``)."""
+    """Read a user's file of at most ``limit`` bytes, opening it once (so a pipe such as
+    ``<(cat P)`` works). A missing or unreadable file, a directory or a larger file is a
+    UsageError naming the file and what was expected (``what``)."""
     try:
         with open(path, "rb") as fh:
             data = fh.read(limit + 1)
@@ -19,19 +30,70 @@ def read_bytes(path: str, limit: int, what: str) -> bytes:
         raise UsageError(f"{path}: is a directory, expected {what}") from None
     except OSError as exc:
         raise UsageError(f"{path}: cannot read: {exc.strerror}") from None
+    if len(data) > limit:
+        raise UsageError(f"{path}: larger than {limit} bytes, not {what}")
     return data
 
 
+def check_replaceable(path: str) -> None:
+    """Refuse to rewrite ``path`` in place when the rename would not keep it as it is:
+    not a regular file (a pipe, a device), read-only, other hard links (they would keep
+    the old text), or an owner this process cannot give the new file."""
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise UsageError(f"{path}: no such file") from None
+    except OSError as exc:
+        raise UsageError(f"{path}: cannot read: {exc.strerror}") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise UsageError(f"{path}: not a regular file; an edit in place needs a file")
+    if not st.st_mode & (stat.S_IWUSR | stat.S_IWGRP | stat.S_IWOTH) or \
+            not os.access(path, os.W_OK):
+        raise UsageError(f"{path}: read-only; make it writable to edit it (file left unchanged)")
+    if st.st_nlink > 1:
+        raise UsageError(f"{path}: has {st.st_nlink} hard links; replacing it would leave the "
+                         "other links with the old text (edit a copy; file left unchanged)")
+    if st.st_uid != os.geteuid() and os.geteuid() != 0:
+        raise UsageError(f"{path}: owned by another user (uid {st.st_uid}); the rewrite would "
+                         "change its owner (file left unchanged)")
+
+
+def remove_stale_temporaries(path: str) -> list:
+    """Remove the temporaries a killed rewrite of ``path`` left beside it; return them.
+
+    Only call this while holding the file's edit lock: then no other rewrite of this
+    file is under way, so every temporary of its name is stale.
+    """
+    real = os.path.realpath(path)
+    d, base = os.path.split(real)
+    mine = re.compile(re.escape(TMP_PREFIX) + r"[A-Za-z0-9_]{8}-" + re.escape(base) + r"\Z")
+    removed = []
+    try:
+        names = os.listdir(d)
+    except OSError:
+        return removed
+    for name in names:
+        if mine.match(name):
+            try:
+                os.unlink(os.path.join(d, name))
+                removed.append(name)
+            except OSError:
+                pass       # not ours to remove after all (another owner): leave it
+    return removed
+
+
 def atomic_write(path: str, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file and os.replace, keeping its mode."""
+    """Write ``text`` to ``path`` through a temporary file and os.replace, keeping the
+    mode, and the owner and group where this process may set them."""
     real = os.path.realpath(path)
     d = os.path.dirname(real)
     try:
-        mode = os.stat(real).st_mode & 0o7777
+        st = os.stat(real)
     except FileNotFoundError:
-        mode = 0o644
+        st = None
+    mode = st.st_mode & 0o7777 if st is not None else 0o644
     try:
-        fd, tmp = tempfile.mkstemp(dir=d, prefix=".tmp-", suffix="-" + os.path.basename(real))
+        fd, tmp = tempfile.mkstemp(dir=d, prefix=TMP_PREFIX, suffix="-" + os.path.basename(real))
     except OSError as exc:
         raise UsageError(f"{path}: cannot write in {d}: {exc.strerror}") from None
     try:
@@ -40,6 +102,11 @@ def atomic_write(path: str, text: str) -> None:
             fh.flush()
             os.fsync(fh.fileno())
         os.chmod(tmp, mode)
+        if st is not None and (st.st_uid, st.st_gid) != (os.geteuid(), os.getegid()):
+            try:
+                os.chown(tmp, st.st_uid, st.st_gid)
+            except PermissionError:
+                pass       # a file we may write but not give away: it becomes ours
         os.replace(tmp, real)
     except OSError as exc:
         if os.path.exists(tmp):
@@ -49,6 +116,3 @@ def atomic_write(path: str, text: str) -> None:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
-
-
-# ------------------------------------------------------------------ editing

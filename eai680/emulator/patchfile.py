@@ -22,7 +22,8 @@ from dataclasses import dataclass, field
 from ..blocks import KINDS
 from ..blocks.base import ID_RE, FieldParseError, parse_field
 from ..errors import Diagnostic, PatchErrors, UsageError
-from .expr import Expr, ExprError, parse_expr
+from . import settings
+from .expr import CONSTANTS, Expr, ExprError, parse_expr
 from .files import read_bytes
 
 MAX_PATCH_BYTES = 2_000_000  # far above any hand-written patch; refuse junk early
@@ -31,24 +32,27 @@ CASE_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+-]*$")
 # a new field starts where whitespace is followed by "name=" (but not "name==")
 _FIELD_SPLIT = re.compile(r"\s+(?=[A-Za-z_][A-Za-z0-9_]*\s*=(?!=))")
 
-MACHINE_KEYS = {
-    "time_scale": "B_s: computer time T = time_scale * problem time t",
-    "until": "run length, problem seconds",
-    "sample": "trace sample interval, problem seconds",
-    "overload": "overload threshold, MU",
-    "clip": "amplifier saturation level in MU, 0 = off",
-    "halt": "1 = drop to HOLD at the first overload",
-    "reference_volts": "volts per machine unit (display only)",
-    "pot_resolution": "round pot settings to this step, 0 = exact",
-    "gains": "input gains an amplifier offers (a product of the allowed gains is an error)",
-    "inputs_per_gain": "how many inputs of each gain an amplifier offers (assumed)",
-    "rtol": "solver relative tolerance",
-    "atol": "solver absolute tolerance, MU",
-    "max_step": "largest solver step, computer seconds (0 = no limit)",
-    "sqrt_negative": "square root of a negative input: 0 = fault (the circuit latches up), 1 = output 0",
-    "hysteresis": "default comparator hysteresis, MU",
-    "default_case": "case run when none is named (a case name, not an expression)",
-}
+#: What a name of a patch can be, as Patch.name_kind answers it.
+PARAMETER, POT, MACHINE, ELEMENT = "parameter", "pot", "machine setting", "element"
+#: Where a line ends: only \n, \r\n and \r. Python's str.splitlines also splits at form
+#: feed, vertical tab, \x1c-\x1e, U+0085, U+2028 and U+2029, which an editor shows inside
+#: one line: text after them would run as patch text a person does not see as a line.
+_LINE_END = re.compile(r"\r\n|\r|\n")
+#: Characters refused outside comments: control characters other than tab, and the
+#: Unicode line and paragraph separators (shown where they stand, as U+XXXX).
+_CONTROL = re.compile(r"[\x00-\x08\x0b-\x1f\x7f-\x9f\u2028\u2029]")
+_SECTIONS = "[machine], [parameters], [case NAME], [elements] or [equations]"
+
+
+def split_lines(text: str, keepends: bool = False) -> list:
+    """The lines of a patch as the parser and the editor count them (see _LINE_END)."""
+    out, start = [], 0
+    for m in _LINE_END.finditer(text):
+        out.append(text[start:m.end() if keepends else m.start()])
+        start = m.end()
+    if start < len(text):
+        out.append(text[start:])
+    return out
 
 
 @dataclass(frozen=True)
@@ -141,6 +145,19 @@ class Patch:
                 return a
         return None
 
+    def name_kind(self, name) -> str | None:
+        """What ``name`` is in this patch: PARAMETER, POT, MACHINE (a machine setting),
+        ELEMENT (an element that is not a pot), or None. The one answer every stage asks
+        (a case's names, --set, eai680 set); the parser refuses names that would be two."""
+        if self.parameter(name) is not None:
+            return PARAMETER
+        el = self.element(name)
+        if el is not None:
+            return POT if el.kind == "pot" else ELEMENT
+        if settings.setting(name) is not None:
+            return MACHINE
+        return None
+
     def to_dict(self) -> dict:
         """The patch as plain dicts, lists, strings and numbers (JSON-ready)."""
         def conv(v):
@@ -172,8 +189,6 @@ def _strip_comment(raw: str):
 def read_text(path: str) -> str:
     """Read a patch file as text; a missing, binary or huge file is a UsageError."""
     data = read_bytes(path, MAX_PATCH_BYTES, "a patch file")
-    if len(data) > MAX_PATCH_BYTES:
-        raise UsageError(f"{path}: larger than {MAX_PATCH_BYTES} bytes, not a patch file")
     if b"\x00" in data:
         raise UsageError(f"{path}: binary data, expected a text patch file")
     try:
@@ -189,105 +204,141 @@ def parse_file(path: str) -> Patch:
 
 def parse_text(text: str, path: str = "<patch>") -> Patch:
     """Parse patch text; raise PatchErrors listing every syntax problem."""
-    diags: list = []
-    patch = Patch(path=path, lines=text.splitlines())
-    section, case = None, None
-    seen_ids: dict = {}
-    seen_names: dict = {}
+    return _Parser(text, path).parse()
 
-    def err(line, col, msg, sev="error"):
-        diags.append(Diagnostic(path, line, col, msg, sev))
 
-    if not text.strip():
-        err(1, 1, "empty patch: expected [parameters], [elements] and other sections")
-    for n, raw in enumerate(patch.lines, start=1):
+class _Parser:
+    """One pass over the lines; each line goes to the handler of its section.
+
+    ``section`` is None before the first header and "skip" under a header that is not
+    a section: that header is the one error, its lines are not read.
+    """
+
+    def __init__(self, text, path):
+        if text.startswith("\ufeff"):
+            text = text[1:]        # a UTF-8 byte-order mark, as Windows editors write it
+        self.text, self.path, self.diags = text, path, []
+        self.patch = Patch(path=path, lines=split_lines(text))
+        self.section, self.case = None, None
+        self.seen_ids, self.seen_names = {}, {}
+
+    def err(self, line, col, msg, sev="error"):
+        self.diags.append(Diagnostic(self.path, line, col, msg, sev))
+
+    def parse(self) -> Patch:
+        if not self.text.strip():
+            self.err(1, 1, "empty patch: expected [parameters], [elements] and other sections")
+        for n, raw in enumerate(self.patch.lines, start=1):
+            self.line(n, raw)
+        _check_names(self.patch, self.err)
+        if any(d.severity == "error" for d in self.diags):
+            raise PatchErrors(self.diags)
+        self.patch.warnings = self.diags
+        return self.patch
+
+    def line(self, n, raw):
         body, comment = _strip_comment(raw)
         stripped = body.strip()
         col0 = len(body) - len(body.lstrip()) + 1
         if not stripped:
-            if comment and case is not None and section == "case" and not case.assignments:
-                case.doc.append(comment)
-            continue
+            if comment and self.section == "case" and not self.case.assignments:
+                self.case.doc.append(comment)
+            return
+        bad = _CONTROL.search(body) or re.search(r"[^\x00-\x7f]", body)
+        if bad and self.section != "skip":
+            ch = bad.group()
+            shown = f"'{ch}' " if ch.isprintable() else ""
+            self.err(n, bad.start() + 1, f"unexpected character {shown}(U+{ord(ch):04X}): "
+                     "outside comments a patch is ASCII (names are letters, digits and _)")
+            return
         if stripped.startswith("["):
-            m = re.match(r"^\[\s*([A-Za-z]+)(?:\s+(\S+))?\s*\]$", stripped)
-            if not m:
-                err(n, col0, f"expected a section header such as [elements] or "
-                             f"[case NAME], found '{stripped}'")
-                section = None
-                continue
-            kind, arg = m.group(1).lower(), m.group(2)
-            if kind in ("machine", "parameters", "elements", "equations") and arg is None:
-                section, case = kind, None
-            elif kind == "case" and arg:
-                if not CASE_RE.match(arg):
-                    err(n, col0, f"case name '{arg}': expected letters, digits, - _ . +")
-                if arg in patch.cases:
-                    err(n, col0, f"case '{arg}' defined twice (first at line "
-                                 f"{patch.cases[arg].loc.line})")
-                case = Case(arg, Loc(path, n, col0))
-                patch.cases.setdefault(arg, case)
-                section = "case"
-            else:
-                err(n, col0, f"unknown section '{stripped}' (expected [machine], "
-                             f"[parameters], [case NAME], [elements] or [equations])")
-                section = None
-            continue
-        if section is None:
-            err(n, col0, "expected a section header ([machine], [parameters], [case NAME], "
-                         "[elements] or [equations]) before this line")
-            continue
-        if section == "elements":
-            el = _parse_element(body, n, path, comment, err)
-            if el is not None:
-                if el.id in seen_ids:
-                    err(n, col0, f"element {el.id} declared twice (first at line "
-                                 f"{seen_ids[el.id]})")
-                else:
-                    seen_ids[el.id] = n
-                    patch.elements.append(el)
-            continue
-        if section == "equations":
-            eq = _parse_equation(body, n, path, comment, err)
+            self.header(n, stripped, col0)
+        elif self.section is None:
+            self.err(n, col0, f"expected a section header ({_SECTIONS}) before this line")
+        elif self.section == "skip":
+            return
+        elif self.section == "elements":
+            self.element(n, body, comment, col0)
+        elif self.section == "equations":
+            eq = _parse_equation(body, n, self.path, comment, self.err)
             if eq is not None:
-                patch.equations.append(eq)
-            continue
-        a = _parse_assignment(body, n, path, comment, err, allow_name=(section != "parameters"))
+                self.patch.equations.append(eq)
+        else:
+            self.assignment(n, body, comment)
+
+    def header(self, n, stripped, col0):
+        patch = self.patch
+        m = re.match(r"^\[\s*([A-Za-z]+)(?:\s+(\S+))?\s*\]$", stripped)
+        if not m:
+            self.err(n, col0, f"expected a section header such as [elements] or "
+                              f"[case NAME], found '{stripped}'")
+            self.section = "skip"
+            return
+        kind, arg = m.group(1).lower(), m.group(2)
+        if kind in ("machine", "parameters", "elements", "equations") and arg is None:
+            self.section, self.case = kind, None
+        elif kind == "case" and arg:
+            if not CASE_RE.match(arg):
+                self.err(n, col0, f"case name '{arg}': expected letters, digits, - _ . +")
+            if arg in patch.cases:
+                self.err(n, col0, f"case '{arg}' defined twice (first at line "
+                                  f"{patch.cases[arg].loc.line})")
+            self.case = Case(arg, Loc(self.path, n, col0))
+            patch.cases.setdefault(arg, self.case)
+            self.section = "case"
+        else:
+            self.err(n, col0, f"unknown section '{stripped}' (expected {_SECTIONS})")
+            self.section = "skip"
+
+    def element(self, n, body, comment, col0):
+        el = _parse_element(body, n, self.path, comment, self.err)
+        if el is None:
+            return
+        if el.id in self.seen_ids:
+            self.err(n, col0, f"element {el.id} declared twice (first at line "
+                              f"{self.seen_ids[el.id]})")
+        else:
+            self.seen_ids[el.id] = n
+            self.patch.elements.append(el)
+
+    def assignment(self, n, body, comment):
+        section, patch = self.section, self.patch
+        a = _parse_assignment(body, n, self.path, comment, self.err, section)
         if a is None:
-            continue
+            return
         if section == "machine":
-            if a.name not in MACHINE_KEYS:
-                err(n, a.loc.col, f"unknown machine setting '{a.name}' (expected one of "
-                                  f"{', '.join(MACHINE_KEYS)})")
-                continue
+            if settings.setting(a.name) is None:
+                self.err(n, a.loc.col, f"unknown machine setting '{a.name}' (expected one of "
+                                       f"{settings.names()})")
+                return
             patch.machine.append(a)
         elif section == "parameters":
-            if a.name in seen_names:
-                err(n, a.loc.col, f"parameter '{a.name}' defined twice (first at line "
-                                  f"{seen_names[a.name]})")
-                continue
-            seen_names[a.name] = n
+            if a.name in self.seen_names:
+                self.err(n, a.loc.col, f"parameter '{a.name}' defined twice (first at line "
+                                       f"{self.seen_names[a.name]})")
+                return
+            self.seen_names[a.name] = n
             patch.parameters.append(a)
         else:
-            if case.get(a.name) is not None:
-                err(n, a.loc.col, f"'{a.name}' set twice in case '{case.name}'")
-                continue
-            case.assignments.append(a)
-    _check_case_names(patch, err)
-    if any(d.severity == "error" for d in diags):
-        raise PatchErrors(diags)
-    patch.warnings = diags
-    return patch
+            if self.case.get(a.name) is not None:
+                self.err(n, a.loc.col, f"'{a.name}' set twice in case '{self.case.name}'")
+                return
+            self.case.assignments.append(a)
 
 
-def _check_case_names(patch: Patch, err) -> None:
-    params = {a.name for a in patch.parameters}
-    pots = {e.id for e in patch.elements if e.kind == "pot"}
+def _check_names(patch: Patch, err) -> None:
+    """Names that must be one thing: parameters vs element ids, a case's names."""
+    for a in patch.parameters:
+        if patch.element(a.name) is not None:
+            err(a.loc.line, a.loc.col, f"parameter '{a.name}' has the name of element "
+                                       f"{a.name}: rename the parameter")
     for case in patch.cases.values():
         for a in case.assignments:
-            if a.name not in params and a.name not in MACHINE_KEYS and a.name not in pots:
+            kind = patch.name_kind(a.name)
+            if kind not in (PARAMETER, MACHINE, POT):
                 err(a.loc.line, a.loc.col, f"case '{case.name}' sets '{a.name}', which is not a "
                                            "parameter, a machine setting or a pot id")
-            elif a.name in ("default_case", "gains"):
+            elif kind == MACHINE and not settings.setting(a.name).per_case:
                 err(a.loc.line, a.loc.col, f"case '{case.name}' cannot set '{a.name}' (it "
                                            "belongs in [machine])")
     dc = patch.machine_setting("default_case")
@@ -296,7 +347,13 @@ def _check_case_names(patch: Patch, err) -> None:
                                        f"(cases: {', '.join(patch.cases) or 'none'})")
 
 
-def _parse_assignment(body, n, path, comment, err, allow_name=True):
+def _parse_assignment(body, n, path, comment, err, section):
+    """``name = value`` of [machine], [parameters] or a case; None after an error.
+
+    A parameter may not take the name of a machine setting or a constant (it would
+    shadow it: ``until = 7`` would leave --until without effect, ``pi = 3`` would be
+    ignored). A machine setting written as a list or a case name keeps its text.
+    """
     name, eq, rhs = body.partition("=")
     col = len(name) - len(name.lstrip()) + 1
     name = name.strip()
@@ -308,9 +365,17 @@ def _parse_assignment(body, n, path, comment, err, allow_name=True):
         return None
     vcol = len(body) - len(rhs) + 1
     lead = len(rhs) - len(rhs.lstrip())
-    if name == "default_case":
-        return Assignment(name, None, rhs.strip(), Loc(path, n, col), vcol + lead, comment)
-    if name == "gains":  # a list of numbers, checked when the case is resolved
+    s = settings.setting(name)
+    if section == "parameters":
+        if s is not None:
+            err(n, col, f"parameter '{name}' has the name of a machine setting: write it "
+                        "under [machine], or rename the parameter")
+            return None
+        if name in CONSTANTS:
+            err(n, col, f"parameter '{name}' would hide the constant {name} = "
+                        f"{CONSTANTS[name]:.6g}: rename the parameter")
+            return None
+    elif s is not None and s.form != settings.NUMBER:
         return Assignment(name, None, rhs.strip(), Loc(path, n, col), vcol + lead, comment)
     try:
         expr = parse_expr(rhs)

@@ -1,48 +1,25 @@
 """Evaluate a patch's numbers for one case: parameters, machine settings, pot settings.
 
-Order of precedence: [parameters] < [case NAME] < overrides (``--set``). Parameters may
-be expressions of other parameters, so setting P_s recomputes every pot that uses it.
+Order of precedence: [parameters] < [case NAME] < overrides (``--set`` on the command
+line, ``set=`` in the Python API). Parameters may be expressions of other parameters,
+so setting P_s recomputes every pot that uses it. The machine settings, their defaults
+and ranges are the table in settings.py.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
 from ..errors import Diagnostic, UsageError
+from . import settings
 from .expr import ExprError, evaluate_all, parse_expr
-from .patchfile import MACHINE_KEYS, NAME_RE, Patch
+from .patchfile import MACHINE, PARAMETER, POT, NAME_RE, Patch
 
-#: Machine settings and their defaults. Those marked "assumed" in docs/EAI680.md are
-#: facts not known for certain about the 680; each can be changed in [machine].
-MACHINE_DEFAULTS = {
-    "time_scale": 1.0,
-    "until": 1.0,
-    "sample": 0.001,
-    "overload": 1.0,          # MU; the console's overload lamp threshold
-    "clip": 0.0,              # off; e.g. 1.1 MU to model amplifiers saturating
-    "halt": 0.0,              # off; 1 = drop to HOLD at the first overload
-    "reference_volts": 100.0,  # assumed: a 100 V machine; display only
-    "pot_resolution": 0.0,    # exact; 0.0001 models the 4-decimal pot dials
-    "gains": None,            # (1, 10): assumed input networks
-    "inputs_per_gain": 4.0,   # assumed: inputs of each gain per amplifier
-    "rtol": 1e-8,
-    "atol": 1e-10,
-    "max_step": 0.0,
-    "sqrt_negative": 0.0,     # 0 = fault (latch-up), 1 = output 0
-    "hysteresis": 0.0,        # MU, default for comparators without hyst=
-}
-DEFAULT_GAINS = (1.0, 10.0)
 MAX_TRACE_ROWS = 5e6  # rows of a trace a run may hold (~ until / sample)
-#: (setting, test, what is expected): checked for every case
-RANGES = [
-    ("time_scale", lambda v: v > 0, "> 0"), ("until", lambda v: v > 0, "> 0"),
-    ("sample", lambda v: v > 0, "> 0"), ("overload", lambda v: v > 0, "> 0"),
-    ("clip", lambda v: v >= 0, ">= 0 (0 = off)"), ("rtol", lambda v: 0 < v < 1, "between 0 and 1"),
-    ("atol", lambda v: v > 0, "> 0"), ("max_step", lambda v: v >= 0, ">= 0 (0 = no limit)"),
-    ("pot_resolution", lambda v: 0 <= v < 1, ">= 0 and < 1 (0 = exact)"),
-    ("inputs_per_gain", lambda v: v >= 1 and v == int(v), "a whole number >= 1"),
-    ("hysteresis", lambda v: v >= 0, ">= 0"), ("reference_volts", lambda v: v > 0, "> 0"),
-    ("halt", lambda v: v in (0, 1), "0 or 1"), ("sqrt_negative", lambda v: v in (0, 1), "0 or 1"),
-]
+
+#: How messages name an override, by where it came from: the command line's flags, or
+#: the Python API's keyword arguments (an API user never typed "--set").
+CLI_WORDS = {"set": "--set", "case": "--case NAME", "until": "--until"}
+API_WORDS = {"set": "set", "case": "case=NAME", "until": "until="}
 
 
 @dataclass
@@ -56,31 +33,53 @@ class Values:
     set_pots: dict = field(default_factory=dict)   # pot id -> setting forced by case/--set
     bad_params: frozenset = frozenset()              # parameters whose own error is reported
     set_pot_src: dict = field(default_factory=dict)  # pot id -> "case" | "--set"
+    overridden: dict = field(default_factory=dict)   # parameter -> "--set x0" (overrides)
+
+    def overridden_note(self, names) -> str:
+        """' (x0 from --set x0)' for the overridden parameters among ``names``."""
+        hit = [f"{n} from {self.overridden[n]}" for n in sorted(names) if n in self.overridden]
+        return f" ({', '.join(hit)})" if hit else ""
 
 
-def parse_overrides(items) -> dict:
-    """``["P_s=1000", "P035=0.1"]`` -> {name: Expr}; a bad item is a UsageError."""
-    out = {}
+class Overrides(dict):
+    """{name: Expr} of overrides, and the words that name where they came from."""
+
+    def __init__(self, items=(), words=None):
+        super().__init__(items)
+        self.words = words or CLI_WORDS
+
+    def origin(self, name: str) -> str:
+        return f"{self.words['set']} {name}"
+
+
+def parse_overrides(items, words=None) -> Overrides:
+    """``["P_s=1000", "P035=0.1"]`` -> {name: Expr}; a bad item is a UsageError.
+
+    ``items`` may also hold (name, value) pairs, the value a number or expression text.
+    """
+    out = Overrides(words=words)
+    flag = out.words["set"]
     for item in items or []:
         if isinstance(item, tuple):
             name, text = item
         else:
             name, eq, text = str(item).partition("=")
             if not eq:
-                raise UsageError(f"--set {item}: expected NAME=VALUE")
-        name = name.strip()
+                raise UsageError(f"{flag} {item}: expected NAME=VALUE")
+        name = str(name).strip()
         if not NAME_RE.match(name):
-            raise UsageError(f"--set {name}: expected a parameter or pot name")
-        if name == "default_case":
-            raise UsageError("--set default_case: choose the case with --case NAME")
-        if name == "gains":
-            raise UsageError("--set gains: the input gains are a [machine] setting of the patch")
-        if isinstance(text, (int, float)):
+            raise UsageError(f"{flag} {name}: expected a parameter or pot name")
+        s = settings.setting(name)
+        if s is not None and s.form == settings.CASE_NAME:
+            raise UsageError(f"{flag} {name}: choose the case with {out.words['case']}")
+        if s is not None and not s.per_case:
+            raise UsageError(f"{flag} {name}: the {name} are a [machine] setting of the patch")
+        if isinstance(text, (int, float)) and not isinstance(text, bool):
             text = repr(float(text))
         try:
             out[name] = parse_expr(str(text))
         except ExprError as exc:
-            raise UsageError(f"--set {name}={text}: {exc}") from None
+            raise UsageError(f"{flag} {name}={text}: {exc}") from None
     return out
 
 
@@ -89,98 +88,153 @@ def default_case(patch: Patch) -> str | None:
     return a.text if a is not None else None
 
 
+def configurations(patch: Patch) -> list:
+    """Every configuration a patch can be run in: each case, and the no-case one when
+    there is no default_case (what a plain ``eai680 run`` uses). ``check`` and ``set``
+    both check exactly these."""
+    cases = list(patch.cases)
+    return cases if default_case(patch) is not None else [None] + cases
+
+
 def resolve(patch: Patch, case: str | None = None, overrides: dict | None = None):
     """Return (Values, diagnostics). ``case=None`` uses the patch's default_case."""
-    diags: list = []
-    overrides = dict(overrides or {})
-    if case is None:
-        case = default_case(patch)
-    if case is not None and case not in patch.cases:
-        raise UsageError(f"{patch.path}: no case '{case}' (cases: "
-                         f"{', '.join(patch.cases) or 'none'})")
-    pots = {e.id for e in patch.elements if e.kind == "pot"}
-    params = {a.name for a in patch.parameters}
-    for name in overrides:
-        if name not in params and name not in pots and name not in MACHINE_KEYS:
-            raise UsageError(f"--set {name}: not a parameter, pot or machine setting of "
-                             f"{patch.path}")
-    where: dict = {}
-    pexprs = {a.name: a.expr for a in patch.parameters}
-    for a in patch.parameters:
-        where[a.name] = (a.loc.line, a.value_col, "")
-    mexprs = {a.name: a.expr for a in patch.machine if a.expr is not None}
-    mwhere = {a.name: (a.loc.line, a.value_col, "") for a in patch.machine}
-    set_pots, set_src = {}, {}
-    if case is not None:
-        c = patch.cases[case]
-        for a in c.assignments:
-            tag = f" (in case '{case}')"
-            if a.name in params:
-                pexprs[a.name] = a.expr
-                where[a.name] = (a.loc.line, a.value_col, tag)
-            elif a.name in MACHINE_KEYS:
-                if a.expr is not None:
-                    mexprs[a.name] = a.expr
-                    mwhere[a.name] = (a.loc.line, a.value_col, tag)
-            else:
-                set_pots[a.name] = (a.expr, a.loc.line, a.value_col, tag)
-                set_src[a.name] = "case"
-    for name, ex in overrides.items():
-        if name in params:
-            pexprs[name] = ex
-            where[name] = (None, None, f" (from --set {name})")
-        elif name in MACHINE_KEYS:
-            mexprs[name] = ex
-            mwhere[name] = (None, None, f" (from --set {name})")
+    return _Resolver(patch, case, overrides).run()
+
+
+class _Resolver:
+    """One resolution: where each expression comes from, then each stage of evaluation.
+
+    ``where`` maps a name to (line, col, tag) for the message; line None means the value
+    came from an override, whose problems are a UsageError (they are not in the file).
+    """
+
+    def __init__(self, patch, case, overrides):
+        self.patch, self.diags = patch, []
+        self.overrides = overrides if isinstance(overrides, Overrides) else \
+            Overrides(overrides or {})
+        self.case = default_case(patch) if case is None else case
+        if self.case is not None and self.case not in patch.cases:
+            raise UsageError(f"{patch.path}: no case '{self.case}' (cases: "
+                             f"{', '.join(patch.cases) or 'none'})")
+
+    def run(self):
+        self._collect()
+        values, errors = evaluate_all(self.pexprs)
+        for name, exc in errors.items():
+            self._report(self.where[name], f"parameter '{name}': {exc}")
+        machine = self._machine(values)
+        gains = self._gains(values)
+        self._check_base_machine(values)
+        self._check_rows(machine)
+        pots = {}
+        for pid, (ex, where) in self.pot_exprs.items():
+            try:
+                pots[pid] = ex.evaluate(values)
+            except ExprError as exc:
+                self._report(where, f"pot {pid}: {exc}")
+        overridden = {n: self.overrides.origin(n) for n in self.overrides
+                      if self.patch.name_kind(n) == PARAMETER}
+        return Values(self.case, values, machine, gains, set_pots=pots,
+                      set_pot_src=self.pot_src, bad_params=frozenset(errors),
+                      overridden=overridden), self.diags
+
+    # ------------------------------------------------------------------ sources
+    def _collect(self):
+        """Gather each expression from [parameters]/[machine], the case, the overrides."""
+        p = self.patch
+        self.pexprs = {a.name: a.expr for a in p.parameters}
+        self.where = {a.name: (a.loc.line, a.value_col, "") for a in p.parameters}
+        self.mexprs = {a.name: a.expr for a in p.machine if a.expr is not None}
+        self.mwhere = {a.name: (a.loc.line, a.value_col, "") for a in p.machine}
+        self.pot_exprs, self.pot_src = {}, {}
+        if self.case is not None:
+            tag = f" (in case '{self.case}')"
+            for a in p.cases[self.case].assignments:
+                self._assign(a.name, a.expr, (a.loc.line, a.value_col, tag), "case")
+        for name, ex in self.overrides.items():
+            kind = p.name_kind(name)
+            if kind not in (PARAMETER, POT, MACHINE):
+                raise UsageError(f"{self.overrides.origin(name)}: not a parameter, pot or "
+                                 f"machine setting of {p.path}")
+            self._assign(name, ex, (None, None, f" (from {self.overrides.origin(name)})"),
+                         self.overrides.words["set"])
+
+    def _assign(self, name, ex, where, source):
+        kind = self.patch.name_kind(name)
+        if kind == PARAMETER:
+            self.pexprs[name], self.where[name] = ex, where
+        elif kind == MACHINE:
+            if ex is not None:
+                self.mexprs[name], self.mwhere[name] = ex, where
         else:
-            set_pots[name] = (ex, None, None, f" (from --set {name})")
-            set_src[name] = "--set"
+            self.pot_exprs[name] = (ex, where)
+            self.pot_src[name] = source
 
-    def report(line, col, msg):
+    def _report(self, where, msg):
+        line, col, tag = where
         if line is None:
-            raise UsageError(msg)
-        diags.append(Diagnostic(patch.path, line, col, msg))
+            raise UsageError(msg + tag)
+        self.diags.append(Diagnostic(self.patch.path, line, col, msg + tag))
 
-    values, errors = evaluate_all(pexprs)
-    for name, exc in errors.items():
-        line, col, tag = where[name]
-        report(line, col, f"parameter '{name}': {exc}{tag}")
-    machine = dict(MACHINE_DEFAULTS)
-    for name, ex in mexprs.items():
-        if name == "gains":
-            continue
-        try:
-            machine[name] = ex.evaluate(values)
-        except ExprError as exc:
-            line, col, tag = mwhere[name]
-            report(line, col, f"machine setting '{name}': {exc}{tag}")
-    gains = DEFAULT_GAINS
-    g = patch.machine_setting("gains")
-    if g is not None:
+    # ------------------------------------------------------------------ machine
+    def _machine(self, values) -> dict:
+        """Evaluated numeric settings; a value out of its range is reported and replaced by
+        the default, so that later stages never compute with it."""
+        machine = dict(settings.DEFAULTS)
+        for name, ex in self.mexprs.items():
+            if settings.setting(name).form != settings.NUMBER:
+                continue
+            where = self.mwhere[name]
+            try:
+                v = ex.evaluate(values)
+            except ExprError as exc:
+                self._report(where, f"machine setting '{name}': {exc}")
+                continue
+            if self._in_range(name, v, where):
+                machine[name] = v
+        return machine
+
+    def _in_range(self, name, v, where) -> bool:
+        why = settings.setting(name).problem(v)
+        if why is not None:
+            self._report(where, f"machine setting '{name}' {why}, got {v:g}")
+        return why is None
+
+    def _check_base_machine(self, values):
+        """A [machine] value that the case or an override replaces is still checked, with
+        the [parameters] values, so that an edit cannot hide a bad base value behind cases."""
+        base = {a.name: (a.loc.line, a.value_col, "") for a in self.patch.machine}
+        base_params = None
+        for a in self.patch.machine:
+            if a.expr is None or self.mwhere[a.name] == base[a.name]:
+                continue       # not replaced: checked as this configuration's own value
+            if base_params is None:
+                base_params, _ = evaluate_all({b.name: b.expr for b in self.patch.parameters})
+            try:
+                v = a.expr.evaluate(base_params)
+            except ExprError:
+                continue       # an unknown name here is reported by the no-case configuration
+            self._in_range(a.name, v, base[a.name])
+
+    def _gains(self, values) -> tuple:
+        g = self.patch.machine_setting("gains")
+        if g is None:
+            return settings.setting("gains").default
+        spec = settings.setting("gains")
         try:
             gains = tuple(float(parse_expr(t).evaluate(values)) for t in g.text.split(","))
-            if any(not x > 0 for x in gains):
-                raise ExprError("a gain must be > 0")
+            bad = [x for x in gains if not x > 0 or spec.problem(x)]
+            if bad:
+                raise ExprError(f"a gain must be {spec.range_text}, got {bad[0]:g}")
         except ExprError as exc:
-            report(g.loc.line, g.value_col, f"machine setting 'gains': expected numbers "
-                                             f"separated by commas ({exc})")
-    for key, ok, want in RANGES:
-        if not ok(machine[key]):
-            line, col, tag = mwhere.get(key, (None, None, ""))
-            if line is None and key not in mexprs:
-                line, col = 1, 1
-            report(line, col, f"machine setting '{key}' must be {want}, got "
-                              f"{machine[key]:g}{tag}")
-    if machine["sample"] > 0 and machine["until"] > 0 and \
-            machine["until"] / machine["sample"] > MAX_TRACE_ROWS:
-        line, col, tag = mwhere.get("sample", mwhere.get("until", (None, None, "")))
-        report(line, col, f"until/sample asks for {machine['until'] / machine['sample']:.3g} "
-                          f"trace rows, more than {MAX_TRACE_ROWS:g}: make sample larger{tag}")
-    pot_values = {}
-    for pid, (ex, line, col, tag) in set_pots.items():
-        try:
-            pot_values[pid] = ex.evaluate(values)
-        except ExprError as exc:
-            report(line, col, f"pot {pid}: {exc}{tag}")
-    return Values(case, values, machine, gains, set_pots=pot_values, set_pot_src=set_src,
-                  bad_params=frozenset(errors)), diags
+            self._report((g.loc.line, g.value_col, ""), "machine setting 'gains': expected "
+                         f"numbers separated by commas ({exc})")
+            return spec.default
+        return gains
+
+    def _check_rows(self, machine):
+        rows = machine["until"] / machine["sample"]
+        if rows > MAX_TRACE_ROWS:
+            where = self.mwhere.get("sample", self.mwhere.get("until", (None, None, "")))
+            self._report(where, f"until/sample asks for {rows:.3g} trace rows, more than "
+                                f"{MAX_TRACE_ROWS:g}: make sample larger")

@@ -1,25 +1,41 @@
-"""The eai680 console script: a thin layer over the Python API."""
+"""The eai680 console script: a thin layer over the Python API.
+
+Only argparse and sys are imported before main() runs; the subcommands (and numpy with
+them) are imported inside it, so that a Ctrl-C at any moment, start-up included, ends
+the command with exit 130 and no traceback.
+"""
 from __future__ import annotations
 
 import argparse
 import sys
 
-from . import edit_cmd, reproduce_cmd, run_cmd, scale_cmd, sheets_cmd, static_cmd
-from .common import EXIT_BAD_INPUT, guarded
-
-#: Subcommand modules, each with add_parsers(subparsers). Explicit, no scanning.
-COMMANDS = [run_cmd, sheets_cmd, static_cmd, edit_cmd, reproduce_cmd, scale_cmd]
+EXIT_INTERRUPTED = 130   # 128 + SIGINT, what a shell reports for a Ctrl-C
 
 
 def build_parser() -> argparse.ArgumentParser:
+    import eai680
+
+    from . import edit_cmd, reproduce_cmd, run_cmd, scale_cmd, sheets_cmd, static_cmd
+
     ap = argparse.ArgumentParser(prog="eai680", description="EAI 680 analog-computer emulator")
+    ap.add_argument("--version", action="version", version=f"eai680 {eai680.__version__}")
     sub = ap.add_subparsers(dest="command", metavar="COMMAND")
-    for mod in COMMANDS:
+    # the subcommand modules, each with add_parsers(subparsers): explicit, no scanning
+    for mod in (run_cmd, sheets_cmd, static_cmd, edit_cmd, reproduce_cmd, scale_cmd):
         mod.add_parsers(sub)
     return ap
 
 
 def main(argv=None) -> int:
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:
+        return EXIT_INTERRUPTED
+
+
+def _main(argv) -> int:
+    from .common import EXIT_BAD_INPUT, guarded
+
     ap = build_parser()
     try:
         args = ap.parse_args(argv)

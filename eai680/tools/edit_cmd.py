@@ -6,12 +6,11 @@ diff exit codes: 0 the same in meaning; 1 they differ; 2 bad input.
 """
 from __future__ import annotations
 
-import re
 import sys
 
 from ..emulator import edit
 from ..emulator.api import load
-from ..errors import PatchErrors
+from ..errors import PatchErrors, merge_cases
 from .common import EXIT_BAD_INPUT, EXIT_FINDINGS, EXIT_OK
 
 
@@ -47,35 +46,16 @@ def cmd_set(args) -> int:
         print(f"{args.patch}:{ch}")
     real = [c for c in changes if c.old != c.new]
     print(f"{verb} {len(real)} value{'s' if len(real) != 1 else ''} in {args.patch}")
-    if args.case is None:
-        patch = load(args.patch)
-        for name, _ in items:
-            over = edit.overriding_cases(patch, name)
-            if over:
-                print(f"note: {name} is set in case(s) {', '.join(over)}, which keep their own "
-                      "value (use --case to edit one)")
+    for ch in changes:
+        if ch.kept_by:
+            print(f"note: {ch.name} is set in case(s) {', '.join(ch.kept_by)}, which keep their "
+                  "own value (use --case to edit one)")
     return EXIT_OK
-
-
-_CASE_TAG = re.compile(r" \(case '([^']*)'\)")
 
 
 def summarise(diags) -> list:
     """One line per distinct problem, with the cases it appears in merged."""
-    groups: dict = {}
-    for d in diags:
-        cases = _CASE_TAG.findall(d.message)
-        key = (d.path, d.line, d.col, _CASE_TAG.sub("", d.message))
-        groups.setdefault(key, []).extend(cases)
-    out = []
-    for (path, line, col, msg), cases in groups.items():
-        where = ""
-        if len(cases) == 1:
-            where = f" (case '{cases[0]}')"
-        elif cases:
-            where = f" (in {len(cases)} cases: {', '.join(cases[:3])}{', ...' if len(cases) > 3 else ''})"
-        out.append(f"{path}:{line}:{col}: {msg}{where}")
-    return out
+    return [str(d) for d in merge_cases(diags)]
 
 
 def cmd_diff(args) -> int:

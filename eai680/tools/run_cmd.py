@@ -3,12 +3,11 @@ from __future__ import annotations
 
 import sys
 
-from ..emulator import report, static
-from ..emulator.api import load, run
-from ..emulator.compile import compile_patch as compile_case
-from ..emulator.resolve import default_case
-from .common import EXIT_BAD_INPUT, EXIT_OK, EXIT_OVERLOAD, add_case_arguments
+from ..emulator import report
+from ..emulator.api import CLI_WORDS, check, run
 from ..errors import PatchErrors, UsageError
+from .common import (EXIT_BAD_INPUT, EXIT_OK, EXIT_OVERLOAD, add_case_arguments,
+                     print_diagnostics)
 
 
 def add_parsers(sub):
@@ -19,13 +18,13 @@ def add_parsers(sub):
     p.add_argument("--out", default="out", help="output folder (default: out)")
     p.add_argument("--strict", action="store_true", help="exit 3 when anything overloaded")
     p.set_defaults(func=cmd_run)
-    c = sub.add_parser("check", help="check a patch (every case); exit 2 on errors")
-    c.add_argument("patch")
+    c = sub.add_parser("check", help="check patches (every case of each); exit 2 on errors")
+    c.add_argument("patch", nargs="+", help="one or more patch files")
     c.set_defaults(func=cmd_check)
 
 
 def cmd_run(args) -> int:
-    r = run(args.patch, case=args.case, set=args.set, until=args.until)
+    r = run(args.patch, case=args.case, set=args.set, until=args.until, words=CLI_WORDS)
     for d in r.model.diagnostics:
         if d.severity == "warning":
             print(d, file=sys.stderr)
@@ -41,38 +40,27 @@ def cmd_run(args) -> int:
     return EXIT_OK
 
 
-def check_patch(path: str):
-    """Compile every case of a patch and check its [equations]; return the errors and
-    warnings as Diagnostics, deduplicated."""
-    patch = load(path)
-    # every case, and the configuration a plain `eai680 run` uses when there is no default
-    cases = list(patch.cases)
-    if default_case(patch) is None:
-        cases = [None] + cases
-    seen, diags = set(), []
-    for case in cases:
-        try:
-            model = compile_case(patch, case)
-            found = model.diagnostics
-        except PatchErrors as exc:
-            found = exc.diagnostics
-        for d in found:
-            key = (d.line, d.col, d.message, d.severity)
-            if key not in seen:
-                seen.add(key)
-                diags.append(d)
-    return diags + static.equation_diagnostics(patch)
-
-
 def cmd_check(args) -> int:
-    diags = check_patch(args.patch)
-    errors = [d for d in diags if d.severity == "error"]
-    for d in diags:
-        print(d, file=sys.stderr if d.severity == "error" else sys.stdout)
-    patch = load(args.patch)
-    if errors:
-        print(f"{len(errors)} error{'s' if len(errors) != 1 else ''}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    print(f"{args.patch}: ok ({len(patch.elements)} elements, {len(patch.cases)} cases, "
-          f"{sum(1 for d in diags if d.severity == 'warning')} warnings)")
-    return EXIT_OK
+    """Check each file named (read once each); exit 2 when any has an error."""
+    n_errors = 0
+    for path in args.patch:
+        try:
+            patch, diags = check(path)
+        except PatchErrors as exc:
+            print_diagnostics(exc)
+            n_errors += len(exc.errors)
+            continue
+        except UsageError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            n_errors += 1
+            continue
+        errors = [d for d in diags if d.severity == "error"]
+        for d in diags:
+            print(d, file=sys.stderr if d.severity == "error" else sys.stdout)
+        n_errors += len(errors)
+        if errors:
+            print(f"{len(errors)} error{'s' if len(errors) != 1 else ''}", file=sys.stderr)
+        else:
+            print(f"{path}: ok ({len(patch.elements)} elements, {len(patch.cases)} cases, "
+                  f"{len(diags)} warnings)")
+    return EXIT_BAD_INPUT if n_errors else EXIT_OK
