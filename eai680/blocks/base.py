@@ -186,8 +186,10 @@ def parse_field(spec: FieldSpec, text: str, col: int):
         sign, name, scale = m.groups()
         try:
             scale_expr = parse_expr(scale)
-        except ExprError:
-            return Label(s, None, 1.0, None, col)
+        except ExprError as exc:  # [x/(s_x] is a mistyped scale, not a description
+            at = col + len(text) - len(text.lstrip()) + m.start(3) + exc.col
+            raise FieldParseError(f"label {s}: the scale '{scale}' is not an expression "
+                                  f"({exc})", at) from None
         if "(" in scale:
             # a function in the scale (e.g. [P_L/sqrt(s_PL)]) marks a nonlinear variable:
             # it describes the output but cannot be unscaled by one factor

@@ -20,7 +20,7 @@ import re
 from dataclasses import dataclass, field
 
 from ..blocks import KINDS
-from ..blocks.base import ID_RE, FieldParseError, parse_field
+from ..blocks.base import ID_RE, Conn, FieldParseError, parse_field
 from ..errors import Diagnostic, PatchErrors, UsageError
 from . import settings
 from .expr import CONSTANTS, Expr, ExprError, parse_expr
@@ -475,6 +475,7 @@ def _parse_element(body, n, path, comment, err):
             except FieldParseError as exc:
                 err(n, exc.col, exc.message)
                 ok = False
+    _warn_repeated_sources(eid, fields, n, err)
     for spec in kind.fields:
         if spec.required and spec.name not in fields and ok:
             err(n, col_kw, f"{eid}: '{spec.name}' is not connected (syntax: {kind.syntax})")
@@ -482,3 +483,20 @@ def _parse_element(body, n, path, comment, err):
     if not ok:
         return None
     return ElementDecl(eid, kw, fields, Loc(path, n, col_id), cols, comment)
+
+
+def _warn_repeated_sources(eid, fields, n, err) -> None:
+    """``in=P003, P003`` wires one output to two inputs: its gains add up. Legal (a gain
+    of 2 from two gain-1 inputs), but more often a slip, so it is said."""
+    for key, v in fields.items():
+        if not (isinstance(v, tuple) and v and isinstance(v[0], Conn)):
+            continue
+        first: dict = {}
+        for c in v:
+            if c.src in first:
+                same = [x for x in v if x.src == c.src]
+                err(n, c.col, f"{eid} {key}: {c.src} is listed {len(same)} times, so its "
+                              f"gains add up ({' + '.join(f'{x.gain:g}' for x in same)}); "
+                              "write it once if that was not meant", "warning")
+                break
+            first[c.src] = c
