@@ -9,8 +9,10 @@ from __future__ import annotations
 import csv
 import math
 import os
+import signal
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -349,3 +351,101 @@ def test_subprocess_bad_input_never_tracebacks(tmp_path):
     assert (p.returncode, p.stderr.strip()) == (2, "error: --set P001: not a parameter, pot or "
                                                    "machine setting of "
                                                    f"{chain}")
+
+
+# ------------------------------------------------------------ issues 7.11, 7.14, 12.7, 12.8
+def test_check_takes_several_files(cli, patches_dir, tmp_path):
+    bad = tmp_path / "bad.patch"
+    bad.write_text("[elements]\nP001 pot in=+1 k=2\nA001 sum in=P001 label=[y/1]\n")
+    good = patches_dir / "first_order_decay.patch"
+    rc, out, err = cli("check", good, bad, tmp_path / "missing.patch")
+    assert rc == 2
+    assert out.startswith(f"{good}: ok (")
+    assert f"{bad}:2:18: pot P001 setting 2 is outside 0..1" in err
+    assert f"error: {tmp_path / 'missing.patch'}: no such file" in err
+
+
+def test_check_reads_a_pipe_once(cli, patches_dir):
+    """`eai680 check <(cat P)` said "empty patch": the file was read twice."""
+    r, w = os.pipe()
+    os.write(w, (patches_dir / "first_order_decay.patch").read_bytes())
+    os.close(w)
+    try:
+        rc, out, err = cli("check", f"/dev/fd/{r}")
+    finally:
+        os.close(r)
+    assert (rc, err) == (0, "") and out.startswith(f"/dev/fd/{r}: ok (3 elements, 1 cases")
+
+
+def test_a_case_independent_error_is_listed_once(cli, tmp_path):
+    p = tmp_path / "t.patch"
+    p.write_text("[parameters]\nk1 = 0.5\n[case a]\nk1 = 0.2\n[case b]\nk1 = 0.3\n"
+                 "[case c]\nk1 = 0.4\n[elements]\nP001 pot in=+1 k=2\nP002 pot in=+1 k=k1\n"
+                 "A001 sum in=P001, P002 label=[y/1]\n")
+    rc, _, err = cli("check", p)
+    assert rc == 2 and err.splitlines() == [
+        f"{p}:10:18: pot P001 setting 2 is outside 0..1: divide the grouping by 10 and use a "
+        "gain-10 input", "1 error"]
+
+
+def test_an_ic_pot_out_of_range_gets_a_hint_that_applies(cli, patches_dir, tmp_path):
+    """The IC input takes no gain, so "use a gain-10 input" cannot help; and the value
+    that pushed it out of range came from --set."""
+    rc, _, err = cli("run", patches_dir / "first_order_decay.patch", "--set", "V0=300",
+                     "--out", tmp_path)
+    assert rc == 2
+    assert err.splitlines()[0].endswith(
+        "pot P002 setting 3 is outside 0..1 (V0 from --set V0): an IC input takes no gain: "
+        "rescale the variable so that its initial value is at most 1 MU")
+
+
+def test_version(cli):
+    import eai680
+
+    rc, out, _ = cli("--version")
+    assert rc == 0 and out == f"eai680 {eai680.__version__}\n" and eai680.__version__[0].isdigit()
+
+
+_INTERRUPT_AT_NUMPY = """\
+import builtins, sys
+real = builtins.__import__
+def imp(name, *a, **k):
+    if name == "numpy" or name.startswith("numpy."):
+        raise KeyboardInterrupt
+    return real(name, *a, **k)
+builtins.__import__ = imp
+from eai680.tools.cli import main
+sys.exit(main(["check", sys.argv[1]]))
+"""
+
+
+def test_ctrl_c_during_start_up_exits_130_silently(patches_dir):
+    """A Ctrl-C while numpy loads printed a 19-line traceback."""
+    p = subprocess.run([sys.executable, "-c", _INTERRUPT_AT_NUMPY,
+                        str(patches_dir / "first_order_decay.patch")],
+                       capture_output=True, text=True, timeout=60)
+    assert (p.returncode, p.stdout, p.stderr) == (130, "", "")
+
+
+_READY_THEN_CHECK = """\
+import sys
+from eai680.tools.cli import main
+assert "numpy" not in sys.modules and "argparse" not in sys.modules
+print("ready", flush=True)
+sys.exit(main(["check", sys.argv[1]]))
+"""
+
+
+@pytest.mark.parametrize("delay", [0.01, 0.05, 0.1, 0.3])
+def test_ctrl_c_at_any_moment_gives_no_traceback(patches_dir, delay):
+    """SIGINT once the console script has imported its main (which imports nothing
+    heavy: it prints "ready"): while the subcommands and numpy load, while the patch is
+    checked, or after."""
+    proc = subprocess.Popen([sys.executable, "-c", _READY_THEN_CHECK,
+                             str(patches_dir / "copying_system.patch")],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert proc.stdout.readline() == "ready\n"
+    time.sleep(delay)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert err == "" and proc.returncode in (0, 130), (proc.returncode, err)

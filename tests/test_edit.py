@@ -5,6 +5,7 @@ import multiprocessing
 import os
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -375,3 +376,104 @@ def test_semantic_diff_api_is_empty_for_the_same_patch():
     assert edit.semantic_diff(p, p) == []
     with pytest.raises(UsageError):
         edit.parse_items(["9x=1"])
+
+
+# ------------------------------------------------ files a rewrite must respect (issue 12.7)
+def test_set_removes_stale_temporaries_of_its_own_file(small, cli):
+    """A killed `eai680 set` left .tmp-*-NAME.patch beside the patch; the next set removes
+    its own (and no other file's)."""
+    mine = small.parent / ".tmp-k1ll3d_x-small.patch"
+    other = small.parent / ".tmp-k1ll3d_x-other.patch"
+    mine.write_text("half")
+    other.write_text("not ours")
+    rc, _, err = cli("set", small, "a=0.25")
+    assert rc == 0, err
+    assert not mine.exists() and other.exists()
+
+
+def test_set_with_a_stale_lock_in_a_folder_it_cannot_write(small, cli, monkeypatch):
+    """A read-only folder holding a lock left by a killed set gave two tracebacks (the
+    clean-up caught only FileNotFoundError). Simulated: as root, folder modes do not bind."""
+    lock = small.parent / f".{small.name}.lock"
+    lock.write_text("")
+    real_unlink = os.unlink
+
+    def unlink(path, *a, **k):
+        if str(path) == str(lock):
+            raise PermissionError(13, "Permission denied")
+        return real_unlink(path, *a, **k)
+
+    def mkstemp(*a, **k):
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr(os, "unlink", unlink)
+    monkeypatch.setattr(tempfile, "mkstemp", mkstemp)
+    before = small.read_bytes()
+    rc, out, err = cli("set", small, "a=0.25")
+    assert rc == 2
+    assert err == f"error: {small}: cannot write in {small.parent}: Permission denied\n"
+    assert small.read_bytes() == before
+
+
+def test_set_refuses_a_read_only_patch(small, cli):
+    small.chmod(0o444)
+    before = small.read_bytes()
+    rc, _, err = cli("set", small, "a=0.25")
+    assert rc == 2 and err == (f"error: {small}: read-only; make it writable to edit it "
+                               "(file left unchanged)\n")
+    assert small.read_bytes() == before and (small.stat().st_mode & 0o777) == 0o444
+
+
+def test_set_keeps_mode_and_owner(small, cli):
+    small.chmod(0o640)
+    if os.geteuid() == 0:
+        os.chown(small, 65534, 65534)        # as root: a file of another user
+    st = small.stat()
+    rc, _, err = cli("set", small, "a=0.25")
+    assert rc == 0, err
+    after = small.stat()
+    assert (after.st_mode & 0o7777, after.st_uid, after.st_gid) == \
+        (0o640, st.st_uid, st.st_gid)
+    assert "a     = 0.25" in small.read_text()
+
+
+def test_set_refuses_a_hard_linked_patch(small, cli):
+    """The rename would leave the other link with the old text."""
+    twin = small.parent / "twin.patch"
+    os.link(small, twin)
+    before = small.read_bytes()
+    rc, _, err = cli("set", small, "a=0.25")
+    assert rc == 2 and "has 2 hard links" in err and "file left unchanged" in err
+    assert small.read_bytes() == before == twin.read_bytes()
+
+
+def _pipe_holding(data: bytes) -> tuple:
+    r, w = os.pipe()
+    os.write(w, data)
+    os.close(w)
+    return r, f"/dev/fd/{r}"
+
+
+def test_set_on_a_pipe_is_refused_without_reading_it(cli, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    r, path = _pipe_holding(SMALL.encode())
+    try:
+        rc, _, err = cli("set", path, "a=0.25")
+    finally:
+        os.close(r)
+    assert rc == 2 and err == f"error: {path}: not a regular file; an edit in place needs a " \
+                              "file\n"
+    assert list(tmp_path.iterdir()) == []        # no lock file for 'pipe:[...]' in the cwd
+
+
+def test_set_checks_the_no_case_configuration(cli, tmp_path):
+    """Issue 12.2: on a patch with cases and no default_case, `set R=-5` said "changed 1
+    value" and `check` then failed."""
+    p = tmp_path / "f.patch"
+    p.write_bytes((ROOT / "patches" / "first_order_decay.patch").read_bytes())
+    before = p.read_bytes()
+    rc, _, err = cli("set", p, "R=-5")
+    assert rc == 2 and "machine setting 'until' must be > 0" in err
+    assert "file left unchanged" in err and p.read_bytes() == before
+    rc, _, _ = cli("check", p)
+    assert rc == 0

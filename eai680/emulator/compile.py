@@ -129,6 +129,8 @@ class _Compiler:
         signals = ["+1"] + [e.id for e in patch.elements if KINDS[e.kind].analog_output]
         sig = {s: i for i, s in enumerate(signals)}
         self.decls, self.sig = decls, sig
+        self.ic_pots = {e.fields["ic"].src for e in patch.elements
+                        if isinstance(e.fields.get("ic"), Conn)}   # pots that feed an IC
         els = {}
         used: set = set()
         for d in patch.elements:
@@ -268,14 +270,17 @@ class _Compiler:
                 why = f" (set by {self.values.set_pot_src[d.id]})"
             else:
                 kval = self.ev(d, "k", 0.0)
-                where, why = d.field_cols["k"], ""
+                where = d.field_cols["k"]
+                why = self.values.overridden_note(d.fields["k"].expr.names)
             if res > 0:
                 kval = round(kval / res) * res
             p["k"] = kval
             if kval > 1.0:
+                fix = ("an IC input takes no gain: rescale the variable so that its initial "
+                       "value is at most 1 MU" if d.id in self.ic_pots else
+                       "divide the grouping by 10 and use a gain-10 input")
                 self.err(d.loc.line, where, f"pot {d.id} setting {kval:.6g} is outside 0..1"
-                         f"{why}{self.case_tag}: divide the grouping by 10 and use a gain-10 "
-                         "input")
+                         f"{why}{self.case_tag}: {fix}")
             elif kval < 0.0:
                 self.err(d.loc.line, where, f"pot {d.id} setting {kval:.6g} is outside 0..1"
                          f"{why}{self.case_tag}: a pot cannot change sign; feed it from the "

@@ -257,14 +257,14 @@ def plan_edits(text: str, path: str, items: list, case: str | None = None):
     groups: dict = {}
     for at, new, ch in inserts:
         groups.setdefault(at, []).append((new, ch))
-    sizes = {at: sum(len(new.splitlines()) for new, _ in g) for at, g in groups.items()}
+    sizes = {at: sum(len(split_lines(new)) for new, _ in g) for at, g in groups.items()}
     for ch in changes:
         ch.line += sum(n for at, n in sizes.items() if at < ch.line)
     for at in sorted(groups, reverse=True):
         line = at + 1 + sum(n for a2, n in sizes.items() if a2 < at)
         for new, ch in groups[at]:
             ch.line = line + (1 if new.startswith("[") else 0)
-            line += len(new.splitlines())
+            line += len(split_lines(new))
             changes.append(ch)
         if at == len(lines) and lines and not lines[-1].endswith(("\n", "\r")):
             lines[-1] += nl

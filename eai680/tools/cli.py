@@ -1,18 +1,21 @@
 """The eai680 console script: a thin layer over the Python API.
 
-Only argparse and sys are imported before main() runs; the subcommands (and numpy with
-them) are imported inside it, so that a Ctrl-C at any moment, start-up included, ends
-the command with exit 130 and no traceback.
+Importing this module imports nothing but sys; argparse, the subcommands and numpy are
+imported inside main(), so that a Ctrl-C during start-up (numpy takes most of it) ends
+the command like one at any later moment: exit 130, no traceback. What is left outside
+is the interpreter's own start-up and the import of three small files.
 """
 from __future__ import annotations
 
-import argparse
 import sys
 
 EXIT_INTERRUPTED = 130   # 128 + SIGINT, what a shell reports for a Ctrl-C
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser():
+    """The argparse parser of the eai680 command and all its subcommands."""
+    import argparse
+
     import eai680
 
     from . import edit_cmd, reproduce_cmd, run_cmd, scale_cmd, sheets_cmd, static_cmd

@@ -8,8 +8,7 @@ from __future__ import annotations
 
 import sys
 
-from ..emulator import edit
-from ..emulator.api import load
+from ..emulator import api
 from ..errors import PatchErrors, merge_cases
 from .common import EXIT_BAD_INPUT, EXIT_FINDINGS, EXIT_OK
 
@@ -32,9 +31,9 @@ def add_parsers(sub):
 
 
 def cmd_set(args) -> int:
-    items = edit.parse_items(args.items)
+    items = api.parse_items(args.items)
     try:
-        changes = edit.set_values(args.patch, items, args.case, args.dry_run)
+        changes = api.set_values(args.patch, items, args.case, args.dry_run)
     except PatchErrors as exc:
         for line in summarise(exc.errors):
             print(line, file=sys.stderr)
@@ -59,10 +58,10 @@ def summarise(diags) -> list:
 
 
 def cmd_diff(args) -> int:
-    pa, pb = load(args.a), load(args.b)
-    lines = edit.semantic_diff(pa, pb, "a", "b")
+    pa, pb = api.load(args.a), api.load(args.b)
+    lines = api.semantic_diff(pa, pb, "a", "b")
     if args.settings:
-        lines += edit.settings_diff(pa, pb)
+        lines += api.settings_diff(pa, pb)
     for line in lines:
         print(line)
     if not lines:
