@@ -398,3 +398,56 @@ def test_well_formed_expressions_evaluate_or_give_expression_errors():
         return
     pytest.fail(f"{found[0]!r} with a={found[1]!r}, b={found[2]!r} raised something other "
                 "than ExprError")
+
+
+# ------------------------------------------------------ machine settings and --set values
+SETTING_VALUES = st.one_of(
+    st.floats(allow_nan=False, allow_infinity=False).map(repr),
+    st.sampled_from(["0", "-0", "1", "-1", "1e-320", "1e308", "-1e308", "5e-324", "1e400",
+                     "0.5", "2", "1e-9", "1e9", "a", "1/a", "10**308", "sqrt(-1)", "(",
+                     "1, 10", "0, 10", "1e-320, 1", "x", ""]))
+#: settings whose allowed extremes make a run long (the solver's budget, not a range): they
+#: are fuzzed by compiling only
+_SLOW_TO_RUN = {"max_step", "rtol", "atol", "sample", "until", "time_scale"}
+FUZZ_PATCH = ("[machine]\nuntil = 0.02\nsample = 0.005\n{line}\n[parameters]\na = 0.5\n"
+              "[case c]\na = 0.25\n[elements]\nP001 pot in=+1 k=a\n"
+              "A001 int in=P001 label=[x/1]\nC01 cmp a=A001 b=-1\n")
+
+
+@fuzz(80)
+@given(st.sampled_from(list(MACHINE_SETTINGS)), SETTING_VALUES)
+def test_random_machine_settings_give_located_errors(name, value):
+    """Every setting at random values, written in [machine] and in a case: check gives
+    exit 0 or located errors, never a traceback."""
+    with tempfile.TemporaryDirectory() as d:
+        path = os.path.join(d, "s.patch")
+        for line in (f"{name} = {value}", f"default_case = c\n[case c]\n{name} = {value}"):
+            text = FUZZ_PATCH.format(line=line)
+            with open(path, "w", encoding="utf-8") as fh:
+                fh.write(text)
+            rc, out, err = cli_in_process(["check", path])
+            assert rc in (0, 2), (rc, err)
+            assert_cli_output_located(rc, out, err, path, len(text.splitlines()))
+
+
+@fuzz(80)
+@given(st.sampled_from(list(MACHINE_SETTINGS) + ["a", "P001", "zz"]), SETTING_VALUES)
+def test_random_set_values_give_one_line_reasons(name, value):
+    """--set NAME=VALUE at random: compiled by `pots` (no run), and run by `run` where a
+    run stays short whatever the value; exit 0 or 2 with a one-line reason."""
+    with tempfile.TemporaryDirectory() as d:
+        path = os.path.join(d, "s.patch")
+        text = FUZZ_PATCH.format(line="")
+        with open(path, "w", encoding="utf-8") as fh:
+            fh.write(text)
+        argvs = [["pots", path, "--set", f"{name}={value}"]]
+        if name not in _SLOW_TO_RUN:
+            argvs.append(["run", path, "--set", f"{name}={value}", "--out",
+                          os.path.join(d, "out")])
+        for argv in argvs:
+            rc, out, err = cli_in_process(argv)
+            assert rc in (0, 1, 2), (argv, rc, err)
+            assert "Traceback" not in err
+            if rc == 2:
+                assert all(LOCATED.match(ln) or re.match(r"^\d+ errors?$", ln)
+                           or ln.startswith("error: ") for ln in err.splitlines() if ln), err

@@ -26,6 +26,23 @@ def comparison_csv(table: list) -> str:
     return buf.getvalue()
 
 
+#: The kinds of row that are the thesis's own results; "parameter" rows only echo the
+#: inputs the runs were given ("V_o 7 vs 7") and are never counted as agreement.
+RESULT_KINDS = ("number", "derived", "claim")
+
+
+def headline(table: list) -> str:
+    """'32 of 49 of the thesis's own results agree (yes), 10 close, 7 no; ...': the count
+    of the numbers and statements the thesis states, without the echoed inputs."""
+    own = [r for r in table if r["kind"] in RESULT_KINDS and r["agrees"]]
+    n = {a: sum(1 for r in own if r["agrees"] == a) for a in ("yes", "close", "no")}
+    numbers = sum(1 for r in own if r["kind"] != "claim")
+    inputs = sum(1 for r in table if r["kind"] not in RESULT_KINDS)
+    return (f"{n['yes']} of the thesis's {len(own)} own results agree, {n['close']} are close, "
+            f"{n['no']} do not ({numbers} numbers, {len(own) - numbers} statements); the "
+            f"{inputs} inputs it prints are listed apart and not counted")
+
+
 def _md_cell(s) -> str:
     return str(s).replace("|", "\\|").replace("\n", " ")
 
@@ -43,7 +60,7 @@ def comparison_markdown(table: list, recs: dict, patch_path: str, figs: list) ->
          "", "Figures run: " + ", ".join(f.number for f in figs) +
          f" ({len(recs)} runs). See docs/FIGURES.md for each figure's parameters and what "
          "is inferred; runs marked (extra) are alternative readings tried for the notes, "
-         "not panels of the thesis's figures.", ""]
+         "not panels of the thesis's figures.", "", f"**{headline(table)}.**", ""]
     sections = (("Numbers the thesis states", ("number", "derived")),
                 ("Statements the thesis makes, measured", ("claim",)),
                 ("Inputs the thesis prints, as the runs used them", ("parameter",)))

@@ -29,7 +29,7 @@ from ..errors import RunFault, UsageError
 from ..thesis import plot
 from ..thesis.figures import ALL_FIGURES, Figure, Variant
 from ..thesis.measure import Record, rows
-from ..thesis.table import comparison_csv, comparison_markdown
+from ..thesis.table import comparison_csv, comparison_markdown, headline
 from .common import EXIT_BAD_INPUT, EXIT_FINDINGS, EXIT_OK
 
 DEFAULT_PATCH = os.path.join("patches", "copying_system.patch")
@@ -144,9 +144,7 @@ def cmd_reproduce(args) -> int:
     if os.path.dirname(md_path):
         os.makedirs(os.path.dirname(md_path), exist_ok=True)
     atomic_write(md_path, comparison_markdown(table, recs, args.patch, figs))
-    n_ok = sum(1 for r in table if r["agrees"] == "yes")
-    n_judged = sum(1 for r in table if r["agrees"])
-    print(f"wrote {csv_path} and {md_path}: {len(table)} rows, {n_ok} of {n_judged} "
-          f"judged rows agree ({seconds:.1f} s of runs)")
+    print(f"wrote {csv_path} and {md_path}: {len(table)} rows; {headline(table)} "
+          f"({seconds:.1f} s of runs)")
     faulted = [k for k, r in recs.items() if r.run is None]
     return EXIT_FINDINGS if faulted else EXIT_OK
