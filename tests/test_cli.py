@@ -449,3 +449,11 @@ def test_ctrl_c_at_any_moment_gives_no_traceback(patches_dir, delay):
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=60)
     assert err == "" and proc.returncode in (0, 130), (proc.returncode, err)
+
+
+def test_pots_verify_of_a_huge_sheet_says_it_is_too_large(cli, patches_dir, tmp_path):
+    """A CSV over 2 MB was called 'not a CSV text file'."""
+    sheet = tmp_path / "big.csv"
+    sheet.write_text("pot,setting\n" + "P001,0.5000\n" * 200_000)
+    rc, _, err = cli("pots", patches_dir / "first_order_decay.patch", "--verify", sheet)
+    assert (rc, err) == (2, f"error: {sheet}: larger than 2000000 bytes, not a CSV sheet\n")

@@ -4,6 +4,8 @@ from __future__ import annotations
 import csv
 import importlib.util
 import math
+import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -130,3 +132,15 @@ def test_one_figure_is_drawn_as_png(cli, tmp_path):
     png = tmp_path / plot.filename(figures.figure("4-6"))
     assert png.name == "fig-4-06.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
+
+
+def test_headline_counts_only_the_thesis_s_own_results():
+    """The count included the rows that only echo inputs ("V_o 7 vs 7" always agrees)."""
+    table_mod, rows = table, [{"kind": k, "agrees": a} for k, a in [
+        ("number", "yes"), ("derived", "close"), ("claim", "no"), ("claim", "yes"),
+        ("parameter", "yes"), ("parameter", "yes"), ("number", "")]]
+    assert table_mod.headline(rows) == ("2 of the thesis's 4 own results agree, 1 are close, 1 do not "
+                               "(2 numbers, 2 statements); the 2 inputs it prints are listed "
+                               "apart and not counted")
+    doc = (Path(__file__).resolve().parent.parent / "docs" / "THESIS_COMPARISON.md").read_text()
+    assert re.search(r"\*\*\d+ of the thesis's \d+ own results agree", doc)
