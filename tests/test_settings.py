@@ -165,3 +165,14 @@ def test_api_messages_name_the_api_arguments_not_the_flags(write_patch):
     with pytest.raises(UsageError, match="choose the case with case=NAME"):
         eai680.run(path, set={"default_case": "x"})
     assert not math.isnan(eai680.run(path, set="a=0.25", until=0.1).trace("x")[-1])
+
+
+def test_a_huge_pot_setting_with_a_resolution_is_an_error_not_an_overflow():
+    """k=1e306 at pot_resolution 0.0001 overflowed in the rounding (k / resolution)."""
+    text = "[machine]\npot_resolution = 0.0001\n[elements]\nP001 pot in=+1 k=1e306\n" \
+           "A001 sum in=P001 label=[y/1]\n"
+    with pytest.raises(PatchErrors) as exc:
+        eai680.compile_patch(parse_text(text, "t.patch"))
+    assert [str(d) for d in exc.value.errors] == [
+        "t.patch:4:18: pot P001 setting 1e+306 is outside 0..1: divide the grouping by 10 and "
+        "use a gain-10 input"]

@@ -27,6 +27,7 @@ from .patchfile import Patch
 from .resolve import Values, resolve
 
 POT_POOR_ACCURACY = 0.01  # below this a pot setting loses relative accuracy (warning)
+POT_ROUND_LIMIT = 1e6     # settings rounded to pot_resolution (k / 1e-9 stays finite)
 
 
 @dataclass
@@ -272,7 +273,7 @@ class _Compiler:
                 kval = self.ev(d, "k", 0.0)
                 where = d.field_cols["k"]
                 why = self.values.overridden_note(d.fields["k"].expr.names)
-            if res > 0:
+            if res > 0 and abs(kval) < POT_ROUND_LIMIT:   # beyond it: out of 0..1 anyway
                 kval = round(kval / res) * res
             p["k"] = kval
             if kval > 1.0:
