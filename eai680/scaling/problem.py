@@ -20,7 +20,8 @@ from dataclasses import dataclass, field
 
 from ..emulator.expr import Expr, ExprError, evaluate_all, parse_expr
 from ..emulator.files import read_bytes
-from ..emulator.patchfile import CASE_RE, MACHINE_KEYS, NAME_RE
+from ..emulator import settings
+from ..emulator.patchfile import CASE_RE, NAME_RE
 from ..emulator.sheets import SCALE_PREFIX
 from ..errors import Diagnostic, PatchErrors, UsageError
 
@@ -135,7 +136,7 @@ class Problem:
             ex[s] = v.max.expr
         if case is not None:
             for a in self.cases[case][1]:
-                if a.name not in MACHINE_KEYS:
+                if a.name not in settings.BY_NAME:
                     ex[a.name] = a.value.expr
         return ex
 
@@ -266,9 +267,9 @@ def parse_problem(text: str, path: str = "<problem>") -> Problem:
             if a is None:
                 continue
             if section == "machine":
-                if a.name not in MACHINE_KEYS:
+                if a.name not in settings.BY_NAME:
                     err(n, col0, f"unknown machine setting '{a.name}' (expected one of "
-                                 f"{', '.join(MACHINE_KEYS)})")
+                                 f"{settings.names()})")
                 elif prob.machine_value(a.name):
                     err(n, col0, f"machine setting '{a.name}' given twice")
                 else:
@@ -490,7 +491,7 @@ def _check(prob: Problem, err) -> None:
             err(v.loc.line, v.loc.col, f"variable '{v.name}' has no equation and is not an input")
     for cname, (loc, assigns, _) in prob.cases.items():
         for a in assigns:
-            if a.name not in known and a.name not in MACHINE_KEYS:
+            if a.name not in known and a.name not in settings.BY_NAME:
                 err(a.loc.line, a.loc.col, f"case '{cname}' sets '{a.name}', which is not a "
                                            "parameter, a scale or a machine setting")
             elif a.name in ("default_case", "gains"):
@@ -513,7 +514,7 @@ def _check_values(prob: Problem, err) -> None:
     for c in prob.case_names():
         if c is not None:
             for a in prob.cases[c][1]:
-                if a.value is not None and a.name not in MACHINE_KEYS:
+                if a.value is not None and a.name not in settings.BY_NAME:
                     where[a.name] = (a.loc.line, a.value.col)
         vals, errs = evaluate_all(prob.param_exprs(c))
         tag = f" (case '{c}')" if c else ""
