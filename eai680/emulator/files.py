@@ -3,7 +3,8 @@
 ``check_replaceable`` and ``remove_stale_temporaries`` are what an in-place edit of a
 user's file (``eai680 set``) adds: the rewrite goes through a temporary file and a
 rename, so it must first be sure that the rename keeps what the file was (its mode,
-owner and links), and it clears what a killed edit left behind.
+owner and links), and it clears what a killed edit left behind. ``OutputSet`` writes
+the files of one result (the outputs of ``eai680 run``) as one unit.
 """
 from __future__ import annotations
 
@@ -116,3 +117,107 @@ def atomic_write(path: str, text: str) -> None:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+class OutputSet:
+    """Files of one result written as a unit: each to a temporary file beside it, then
+    all renamed at the end, so a failure part-way never leaves a new file beside old
+    ones (``eai680 run``: trace.csv, trace.units.csv and overloads.csv).
+
+    ``open(name)`` gives a text handle on the temporary file for ``name``; ``commit()``
+    flushes, syncs and renames every one and returns the paths written; ``discard()``
+    removes the temporaries. A failed write or commit discards what was not yet renamed
+    and raises a UsageError naming the file (and any already replaced).
+    """
+
+    def __init__(self, directory: str, names):
+        self.dir = directory
+        self.names = list(names)
+        self._tmp: dict = {}
+
+    def path(self, name: str) -> str:
+        return os.path.join(self.dir, name)
+
+    def open(self, name: str):
+        if name not in self.names:
+            raise ValueError(f"{name} is not one of {self.names}")
+        try:
+            os.makedirs(self.dir, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(dir=self.dir, prefix=TMP_PREFIX, suffix="-" + name)
+        except OSError as exc:
+            raise UsageError(f"{self.dir}: cannot write {name} there: "
+                             f"{exc.strerror or exc}") from None
+        fh = os.fdopen(fd, "w", encoding="utf-8", newline="")
+        self._tmp[name] = (tmp, fh)
+        return fh
+
+    def write(self, name: str, text: str) -> None:
+        fh = self.open(name)
+        try:
+            fh.write(text)
+        except OSError as exc:
+            self.discard()
+            raise UsageError(f"{self.path(name)}: cannot write: "
+                             f"{exc.strerror or exc}") from None
+
+    def commit(self) -> list:
+        """Rename every temporary onto its name; return the paths, in ``names`` order."""
+        order = [n for n in self.names if n in self._tmp]
+        try:
+            for n in order:
+                tmp, fh = self._tmp[n]
+                fh.flush()
+                os.fsync(fh.fileno())
+                fh.close()
+                if os.path.isdir(self.path(n)):
+                    raise IsADirectoryError(21, "is a directory", self.path(n))
+                try:
+                    mode = os.stat(self.path(n)).st_mode & 0o7777
+                except FileNotFoundError:
+                    mode = 0o644
+                os.chmod(tmp, mode)
+        except OSError as exc:
+            self.discard()
+            raise UsageError(f"{exc.filename or self.dir}: cannot write: "
+                             f"{exc.strerror or exc}") from None
+        done = []
+        for n in order:
+            tmp, _ = self._tmp[n]
+            try:
+                os.replace(tmp, self.path(n))
+            except OSError as exc:
+                self.discard()
+                raise UsageError(f"{self.path(n)}: cannot write: {exc.strerror or exc} "
+                                 f"(replaced: {', '.join(done) or 'none'})") from None
+            done.append(self.path(n))
+            del self._tmp[n]
+        return done
+
+    def discard(self) -> None:
+        """Remove every temporary file not yet renamed."""
+        for tmp, fh in self._tmp.values():
+            try:
+                fh.close()
+            except OSError:
+                pass
+            try:
+                os.unlink(tmp)
+            except OSError:
+                pass
+        self._tmp.clear()
+
+    def remove_targets(self) -> list:
+        """Remove the files of a previous result (regular files only); return their paths."""
+        removed = []
+        for n in self.names:
+            p = self.path(n)
+            if os.path.isfile(p) or os.path.islink(p):
+                try:
+                    os.unlink(p)
+                except OSError:
+                    continue
+                removed.append(p)
+        return removed
+
+
+# ------------------------------------------------------------------ editing

@@ -1,42 +1,208 @@
-"""Reports: pure functions of a finished run (traces, overload table, summary)."""
+"""Reports of a run: the trace (streamed to CSV), its units, the overload table, the summary.
+
+``eai680 run`` writes three files into its output folder, as one unit (see
+``files.OutputSet``): ``trace.csv`` (T, t, each label in problem units, then every
+output in MU), ``trace.units.csv`` (the unit of every trace column) and
+``overloads.csv``. The trace is written by ``TraceWriter``, a sample sink the solver
+hands rows to in bounded chunks, so a long run never holds its trace in memory; the
+same writer formats an in-memory run (``trace_csv``), so both give the same bytes.
+"""
 from __future__ import annotations
 
 import csv
 import io
-import os
+import re
 
-from .files import atomic_write
+import numpy as np
+
+from .patchfile import NAME_RE
+
+TRACE_FILE = "trace.csv"
+UNITS_FILE = "trace.units.csv"
+OVERLOADS_FILE = "overloads.csv"
+OUTPUT_FILES = (TRACE_FILE, UNITS_FILE, OVERLOADS_FILE)
 
 TRACE_FIXED = ("T", "t")
+UNITS_COLUMNS = ("column", "unit", "what")
 OVERLOAD_COLUMNS = ("element", "label", "first_T", "first_t", "peak_MU", "time_over")
+#: trace.csv numbers: 10 significant digits (the run is good to ~1e-8 of full scale)
+TRACE_FORMAT = "%.10g"
+#: rows formatted by one string operation; bounds the text held at once (~2 MB)
+FORMAT_ROWS = 1024
+
+# A scale parameter's comment that states a unit: one or more bracketed computer
+# variables, a comma, the unit, then optionally " (...)", ": ..." or "; ..." remarks:
+#     s_X = 0.6    # [X_c/.6], [Y_c/.6], in
+#     s_a = 500    # [a_c/500], m/s^2: fixed by the gain-10 inputs
+_UNIT_COMMENT = re.compile(r"^(?:\[[^\]]*\]\s*,\s*)+([^(:;\s][^(:;]*?)\s*(?:[(:;].*)?$")
 
 
-def trace_columns(run):
-    """(names, columns): T, t, each label in problem units, then every output in MU."""
-    names = list(TRACE_FIXED)
-    cols = [run.T, run.t]
-    for name in run.labels:
-        names.append(name)
-        cols.append(run.trace(name))
-    for sig, sname in enumerate(run.model.signals):
-        if sig == 0:
-            continue
-        names.append(sname)
-        cols.append(run.result.Y[:, sig])
-    return names, cols
+def label_unit(model, scale_text: str) -> str:
+    """The problem unit of a label ``[name/SCALE]``, or "" when the patch does not state it.
+
+    The unit is read from the comment of the scale parameter, when SCALE is one
+    parameter name and its comment reads ``[variable/scale], UNIT`` (the convention of
+    the shipped patches, docs/PATCH_FORMAT.md "Units of the trace").
+    """
+    name = scale_text.strip()
+    if not NAME_RE.match(name):
+        return ""
+    a = model.patch.parameter(name)
+    if a is None or not a.comment:
+        return ""
+    m = _UNIT_COMMENT.match(a.comment.strip())
+    return m.group(1) if m else ""
+
+
+class TraceLayout:
+    """The columns of trace.csv for a compiled model: names, units, and how to compute them."""
+
+    def __init__(self, model):
+        self.model = model
+        self.time_scale = model.time_scale
+        labels = model.label_columns()
+        self.label_names = [name for name, _, _ in labels]
+        self.label_sigs = np.array([sig for _, sig, _ in labels], dtype=int)
+        self.label_factors = np.array([f for _, _, f in labels], dtype=float)
+        self.out_sigs = np.arange(1, model.n_sig)
+        self.names = list(TRACE_FIXED) + self.label_names + list(model.signals[1:])
+        owner = {el.label.name: el for el in reversed(list(model.elements.values()))
+                 if el.label is not None and el.label.name}
+        self.label_units = {n: label_unit(model, owner[n].label.scale.text) for n in self.label_names}
+        self.label_texts = {n: owner[n].label.text for n in self.label_names}
+        self.label_owners = {n: owner[n].id for n in self.label_names}
+
+    def units_rows(self):
+        """(column, unit, what) for every trace column, in trace order."""
+        rows = [("T", "s", "computer time"),
+                ("t", "s", f"problem time = T / {self.time_scale:g}")]
+        for n in self.label_names:
+            rows.append((n, self.label_units[n], f"problem variable {self.label_texts[n]} "
+                                                  f"on {self.label_owners[n]}"))
+        for s in self.model.signals[1:]:
+            rows.append((s, "MU", f"output of {s}"))
+        return rows
+
+    def table(self, T, Y) -> np.ndarray:
+        """The trace rows of samples T (computer s) and Y (MU) as one float array."""
+        k, nl = len(T), len(self.label_names)
+        M = np.empty((k, 2 + nl + len(self.out_sigs)))
+        M[:, 0] = T
+        M[:, 1] = T / self.time_scale
+        M[:, 2:2 + nl] = Y[:, self.label_sigs] * self.label_factors
+        M[:, 2 + nl:] = Y[:, 1:]
+        M += 0.0   # -0.0 prints as 0
+        return M
+
+
+def format_rows(M: np.ndarray) -> str:
+    """CSV text of a float array, each number as ``TRACE_FORMAT``.
+
+    Fast with the same bytes as formatting number by number: one % operation per
+    FORMAT_ROWS rows, and a column that is constant over those rows (a pot on a
+    reference, a held integrator) is formatted once and written into the row template.
+    """
+    if not M.size:
+        return "\n" * len(M)
+    parts = []
+    for i in range(0, len(M), FORMAT_ROWS):
+        block = M[i:i + FORMAT_ROWS]
+        const = (block == block[0]).all(axis=0)
+        row = ",".join([TRACE_FORMAT % v if c else TRACE_FORMAT
+                        for v, c in zip(block[0].tolist(), const)]) + "\n"
+        parts.append((row * len(block)) % tuple(block[:, ~const].ravel().tolist()))
+    return "".join(parts)
+
+
+class LabelStats:
+    """Rows so far, the last sample time and each label's final, min and max (problem units)."""
+
+    def __init__(self, layout: TraceLayout):
+        self.layout = layout
+        n = len(layout.label_names)
+        self.rows = 0
+        self.T_last = None
+        self.final = np.full(n, np.nan)
+        self.lo = np.full(n, np.inf)
+        self.hi = np.full(n, -np.inf)
+
+    def add(self, T, M):
+        """Take trace rows M (from TraceLayout.table) at times T."""
+        if not len(T):
+            return
+        self.rows += len(T)
+        self.T_last = float(T[-1])
+        labels = M[:, 2:2 + len(self.layout.label_names)]
+        self.final = labels[-1].copy()
+        self.lo = np.minimum(self.lo, labels.min(axis=0))
+        self.hi = np.maximum(self.hi, labels.max(axis=0))
+
+    @classmethod
+    def of_run(cls, run):
+        """The statistics of an in-memory run."""
+        layout = TraceLayout(run.model)
+        st = cls(layout)
+        st.add(run.T, layout.table(run.T, run.result.Y))
+        return st
+
+
+class TraceWriter:
+    """A sample sink that writes trace.csv rows to ``fh`` as the run hands them over.
+
+    The solver calls start(model), then write(T, Y) with chunks of rows in time order,
+    then close(). The header is written by start; close flushes but leaves ``fh`` open
+    (its owner renames or discards the file). ``stats`` is the running LabelStats.
+    """
+
+    def __init__(self, fh):
+        self.fh = fh
+        self.layout = None
+        self.stats = None
+
+    def start(self, model) -> None:
+        self.layout = TraceLayout(model)
+        self.stats = LabelStats(self.layout)
+        buf = io.StringIO()
+        csv.writer(buf, lineterminator="\n").writerow(self.layout.names)
+        self.fh.write(buf.getvalue())
+
+    def write(self, T, Y) -> None:
+        M = self.layout.table(np.asarray(T, dtype=float), np.asarray(Y, dtype=float))
+        self.fh.write(format_rows(M))
+        self.stats.add(T, M)
+
+    def close(self) -> None:
+        self.fh.flush()
+
+
+def feed(sink, model, T, Y, chunk: int = 4096) -> None:
+    """Hand in-memory samples to a sink in chunks, as a streaming solver does."""
+    sink.start(model)
+    try:
+        for i in range(0, len(T), chunk):
+            sink.write(T[i:i + chunk], Y[i:i + chunk])
+    finally:
+        sink.close()
 
 
 def trace_csv(run) -> str:
-    names, cols = trace_columns(run)
+    """The trace.csv text of an in-memory run."""
+    buf = io.StringIO()
+    feed(TraceWriter(buf), run.model, run.T, run.result.Y)
+    return buf.getvalue()
+
+
+def units_csv(layout: TraceLayout) -> str:
+    """trace.units.csv: the unit of every trace.csv column ("" where the patch states none)."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(names)
-    for i in range(len(run.T)):
-        w.writerow([f"{c[i] + 0.0:.10g}" for c in cols])
+    w.writerow(UNITS_COLUMNS)
+    w.writerows(layout.units_rows())
     return buf.getvalue()
 
 
 def overloads_csv(run) -> str:
+    """overloads.csv: first_T in computer seconds; first_t and time_over in problem seconds."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(OVERLOAD_COLUMNS)
@@ -46,35 +212,36 @@ def overloads_csv(run) -> str:
     return buf.getvalue()
 
 
-def write_run(run, out_dir: str) -> tuple[str, str]:
-    os.makedirs(out_dir, exist_ok=True)
-    tp = os.path.join(out_dir, "trace.csv")
-    op = os.path.join(out_dir, "overloads.csv")
-    atomic_write(tp, trace_csv(run))
-    atomic_write(op, overloads_csv(run))
-    return tp, op
+def summary(run, stats: LabelStats | None = None, verbose: bool = False) -> str:
+    """What a person reads after a run: span, each label in its unit, overloads.
 
-
-def summary(run) -> str:
+    ``stats`` comes from the TraceWriter of a streamed run (default: from the run's
+    arrays); ``verbose`` adds the solver's step counts.
+    """
     m = run.model
+    st = stats if stats is not None else LabelStats.of_run(run)
+    T_end = st.T_last if st.T_last is not None else 0.0
     lines = [f"patch {m.patch.path}, case {m.values.case or '(none)'}: "
-             f"t = 0..{run.t[-1]:.6g} s problem time, T = 0..{run.T[-1]:.6g} s computer time "
-             f"(B_s = {m.time_scale:g})"]
-    st = run.result.stats
-    lines.append(f"solver: {st['steps']} steps, {st['rejected']} rejected, {st['events']} events, "
-                 f"{st['rhs_evaluations']} circuit evaluations")
-    for name in run.labels:
-        v = run.trace(name)
-        lines.append(f"  {name:>10s}: final {v[-1] + 0.0: .6g}   min {v.min() + 0.0: .6g}   "
-                     f"max {v.max() + 0.0: .6g}")
+             f"t = 0..{T_end / m.time_scale:.6g} s problem time, T = 0..{T_end:.6g} s "
+             f"computer time (B_s = {m.time_scale:g})"]
+    if verbose:
+        s = run.result.stats
+        lines.append(f"solver: {s['steps']} steps, {s['rejected']} rejected, {s['events']} "
+                     f"events, {s['rhs_evaluations']} circuit evaluations")
+    lay = st.layout
+    for j, name in enumerate(lay.label_names):
+        unit = lay.label_units[name] or "unit not stated"
+        lines.append(f"  {name:>10s}: final {st.final[j]: .6g}   min {st.lo[j]: .6g}   "
+                     f"max {st.hi[j]: .6g}   ({unit})")
     if run.halted:
-        lines.append(f"HALTED to HOLD at the first overload: {run.halted[0]} at T={run.halted[1]:.6g} s")
+        lines.append(f"HALTED to HOLD at the first overload: {run.halted[0]} at "
+                     f"T={run.halted[1]:.6g} s")
     if run.overloads:
         thr = m.values.machine["overload"]
         lines.append(f"OVERLOAD (|out| > {thr:g} MU) on {len(run.overloads)} amplifier(s):")
         for o in run.overloads:
             lines.append(f"  {o.element} {o.label}: first at T={o.first_T:.6g} s (t={o.first_t:.6g} s), "
-                         f"peak {o.peak_MU:.4g} MU, {o.time_over:.6g} s over")
+                         f"peak {o.peak_MU:.4g} MU, {o.time_over:.6g} s of problem time over")
     else:
         lines.append("no overloads")
     return "\n".join(lines)

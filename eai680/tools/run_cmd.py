@@ -4,19 +4,24 @@ from __future__ import annotations
 import sys
 
 from ..emulator import report
-from ..emulator.api import CLI_WORDS, check, run
+from ..emulator.api import CLI_WORDS, Run, check, compile_patch
+from ..emulator.files import OutputSet
+from ..emulator.solver import simulate
 from ..errors import PatchErrors, UsageError
 from .common import (EXIT_BAD_INPUT, EXIT_OK, EXIT_OVERLOAD, add_case_arguments,
                      print_diagnostics)
 
 
 def add_parsers(sub):
-    p = sub.add_parser("run", help="run a patch and write trace.csv and overloads.csv")
+    p = sub.add_parser("run", help="run a patch and write trace.csv, trace.units.csv and "
+                                   "overloads.csv")
     p.add_argument("patch")
     add_case_arguments(p)
     p.add_argument("--until", type=float, help="run length, problem seconds")
     p.add_argument("--out", default="out", help="output folder (default: out)")
     p.add_argument("--strict", action="store_true", help="exit 3 when anything overloaded")
+    p.add_argument("--verbose", action="store_true",
+                   help="also print the solver's steps, rejected steps, events and evaluations")
     p.set_defaults(func=cmd_run)
     c = sub.add_parser("check", help="check patches (every case of each); exit 2 on errors")
     c.add_argument("patch", nargs="+", help="one or more patch files")
@@ -24,20 +29,44 @@ def add_parsers(sub):
 
 
 def cmd_run(args) -> int:
-    r = run(args.patch, case=args.case, set=args.set, until=args.until, words=CLI_WORDS)
-    for d in r.model.diagnostics:
-        if d.severity == "warning":
-            print(d, file=sys.stderr)
+    """Run, streaming the trace to a temporary file; the outputs replace the previous
+    run's together at the end. A run that fails removes the previous run's outputs, so
+    what is in --out is always the last successful run."""
+    out = OutputSet(args.out, report.OUTPUT_FILES)
     try:
-        tp, op = report.write_run(r, args.out)
-    except OSError as exc:
-        raise UsageError(f"--out {args.out}: cannot write the traces: "
-                         f"{exc.strerror or exc}") from None
-    print(report.summary(r))
-    print(f"wrote {tp} and {op}")
+        r, stats, written = _run_into(out, args)
+    except BaseException:
+        out.discard()
+        removed = out.remove_targets()
+        if removed:
+            print(f"this run failed: removed the previous run's {', '.join(removed)}",
+                  file=sys.stderr)
+        raise
+    print(report.summary(r, stats, verbose=args.verbose))
+    print(f"wrote {', '.join(written[:-1])} and {written[-1]}")
     if args.strict and r.overloads:
         return EXIT_OVERLOAD
     return EXIT_OK
+
+
+def _run_into(out: OutputSet, args):
+    """Compile, run with the trace streamed into ``out``, commit; (Run, LabelStats, paths)."""
+    model = compile_patch(args.patch, case=args.case, set=args.set, until=args.until,
+                          words=CLI_WORDS)
+    for d in model.diagnostics:
+        if d.severity == "warning":
+            print(d, file=sys.stderr)
+    writer = report.TraceWriter(out.open(report.TRACE_FILE))
+    result = simulate(model)
+    try:
+        report.feed(writer, model, result.T, result.Y)
+    except OSError as exc:
+        raise UsageError(f"{out.path(report.TRACE_FILE)}: cannot write: "
+                         f"{exc.strerror or exc}") from None
+    r = Run(result)
+    out.write(report.UNITS_FILE, report.units_csv(writer.layout))
+    out.write(report.OVERLOADS_FILE, report.overloads_csv(r))
+    return r, writer.stats, out.commit()
 
 
 def cmd_check(args) -> int:
