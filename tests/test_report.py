@@ -242,3 +242,28 @@ def test_a_failed_run_removes_the_previous_runs_outputs(cli, patches_dir, write_
     # with nothing to remove, a failure is still one line
     rc, _, err = cli("run", faulty, "--out", out)
     assert rc == 2 and len(err.splitlines()) == 1 and err.startswith("run fault: ")
+
+
+def test_a_full_disk_or_ctrl_c_mid_trace_leaves_no_file_behind(cli, patches_dir, tmp_path,
+                                                               monkeypatch):
+    p = patches_dir / "first_order_decay.patch"
+    assert cli("run", p, "--out", tmp_path)[0] == 0
+
+    def full(self, T, Y):
+        raise OSError(28, "No space left on device")
+    monkeypatch.setattr(TraceWriter, "write", full)
+    rc, _, err = cli("run", p, "--out", tmp_path)
+    assert rc == 2
+    assert err.splitlines()[-1] == (f"error: {tmp_path / 'trace.csv'}: cannot write: "
+                                    "No space left on device")
+    assert outputs(tmp_path) == []
+
+    def interrupted(self, T, Y):
+        raise KeyboardInterrupt
+    monkeypatch.undo()
+    assert cli("run", p, "--out", tmp_path)[0] == 0
+    monkeypatch.setattr(TraceWriter, "write", interrupted)
+    rc, _, err = cli("run", p, "--out", tmp_path)
+    assert rc == 130
+    assert err.startswith("this run failed: removed the previous run's ")
+    assert outputs(tmp_path) == []

@@ -1,0 +1,285 @@
+"""The emulator beside its peers, side by side in one process, as one table.
+
+    python benchmarks/bench_peers.py [--repeat N] [--sizes 1,10,100,200,500] [--quick]
+
+Sections (wall time is the median of --repeat runs; the machine is shared, so read
+the ratios, which are measured in the same process minutes apart):
+  1. ``appendix-c`` as one run (0.5 s problem time = 50 s computer time): the emulator
+     at rtol 1e-4, 1e-6 and 1e-8 (its default), and scipy's solve_ivp (RK45, DOP853,
+     LSODA) on the hand-written unscaled equations at several tolerances
+     (work-precision). Error: the largest |P_L - P_L_ref| over the samples, as a
+     fraction of P_L's range, against a tight solution of the unscaled physics
+     (tests/reference/physics.py, DOP853 at rtol 1e-12, every kink located). Then the
+     ratio emulator / peer at matched accuracy: the peer's cheapest tolerance that is
+     at least as accurate as the emulator's default run.
+  2. the 1000-variant sweep of ``appendix-c`` (omega 10..300 rad/s x G_a .05..0.2):
+     a slot, filled when ``eai680.sweep`` exists.
+  3. growth with size: N independent damped oscillators as generated patches, the
+     emulator (compile and run) against scipy RK45 on the same linear ODE at the same
+     tolerances, both against the exact solution.
+  4. with the optional ``bench`` extra (``pip install -e '.[bench]'``): the same scaled
+     circuit, element for element, in bdsim (RK45) and PathSim (RKDP54), see
+     benchmarks/peer_circuits.py.
+``--quick`` runs every section at tiny sizes (a smoke test, no figures to quote).
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import statistics
+import sys
+import time
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
+sys.path.insert(0, ROOT)
+sys.path.insert(0, os.path.join(ROOT, "tests"))
+
+import eai680  # noqa: E402
+from eai680.emulator.api import Run  # noqa: E402
+from eai680.emulator.patchfile import parse_text  # noqa: E402
+from eai680.emulator.solver import simulate  # noqa: E402
+
+PATCH = os.path.join(ROOT, "patches", "copying_system.patch")
+EMULATOR_RTOLS = (1e-4, 1e-6, 1e-8)
+SCIPY_RTOLS = (1e-4, 1e-6, 1e-8, 1e-10)
+SCIPY_METHODS = ("RK45", "DOP853", "LSODA")
+REFERENCE_RTOL = 1e-12
+OSC_ZETA, OSC_X0, OSC_UNTIL, OSC_SAMPLE = 0.1, 0.5, 10.0, 0.01
+
+
+def median_time(fn, repeat):
+    """(median wall seconds, last result) of ``repeat`` calls of fn."""
+    ts, out = [], None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = fn()
+        ts.append(time.perf_counter() - t0)
+    return statistics.median(ts), out
+
+
+class Table:
+    """Rows of one printed table: section, what, wall, evaluations, error, ratio."""
+
+    HEAD = ("section", "what", "wall ms", "evals", "error", "note")
+
+    def __init__(self):
+        self.rows = []
+
+    def add(self, section, what, wall=None, evals=None, error=None, note=""):
+        self.rows.append((section, what,
+                          "" if wall is None else f"{wall * 1e3:.1f}",
+                          "" if evals is None else str(evals),
+                          "" if error is None else f"{error:.1e}", note))
+
+    def print(self, out=sys.stdout):
+        w = [max(len(str(r[i])) for r in self.rows + [self.HEAD]) for i in range(6)]
+        fmt = "  ".join(f"{{:{'<' if i in (0, 1, 5) else '>'}{w[i]}}}" for i in range(6))
+        print(fmt.format(*self.HEAD), file=out)
+        print("  ".join("-" * x for x in w), file=out)
+        for r in self.rows:
+            print(fmt.format(*r).rstrip(), file=out)
+
+
+# ------------------------------------------------------------ 1. appendix-c
+def copying_rhs(p):
+    """The unscaled copying-system equations written by hand, as a user of scipy would
+    (the equations of tests/reference/physics.py's docstring; ramp input, e_o >= 0)."""
+    Kv = p["C_d"] * p["G_a"] / math.sqrt(p["rho"])
+    Kh = math.sqrt(2.0 / p["rho"]) * p["C_d"] * p["A_h"]
+    k = 2.0 * p["beta_e"] / p["V_o"]
+    gc = abs(p["G_ctn"] * math.sin(math.radians(p["gamma"])))
+    A, B, m, G_m, e_o, P_s, L_t = (p[n] for n in ("A", "B", "m", "G_m", "e_o", "P_s", "L_t"))
+    F1, F2, eps, omega, rate, X_total = (p[n] for n in ("F1", "F2", "eps", "omega", "Xdot_c",
+                                                        "X_total"))
+    t_stop = X_total / abs(rate)
+
+    def rhs(t, y):
+        Y, V, P, _ = y
+        X = rate * t if t < t_stop else math.copysign(X_total, rate)
+        e = (X - Y) / G_m
+        ee = e - e_o if e > e_o else (e + e_o if e < -e_o else 0.0)
+        rad = P_s - math.copysign(P, e) if e != 0 else P_s
+        Q_L = Kv * ee * math.sqrt(rad) if rad > 0 else 0.0
+        Q_h = Kh * math.copysign(math.sqrt(abs(P)), P)
+        F = (F1 + F2 * V) * (1.0 + eps * math.sin(omega * t))
+        return (V, (P * A - B * V - F) / m, k * (Q_L - A * V - L_t * P - Q_h), gc * abs(e))
+    return rhs
+
+
+def range_error(got, ref):
+    return float(np.max(np.abs(got - ref)) / (np.max(ref) - np.min(ref)))
+
+
+def bench_single(table, repeat, quick):
+    from scipy.integrate import solve_ivp
+    from reference import physics
+
+    case = "appendix-c"
+    base = eai680.compile_patch(PATCH, case=case)
+    until = base.values.machine["until"] * (0.1 if quick else 1.0)
+    model = eai680.compile_patch(PATCH, case=case, until=until)
+    t_eval = simulate(model).t
+    p = dict(model.values.params)
+    t_ref, ref = median_time(lambda: physics.solve(p, until, t_eval, rtol=REFERENCE_RTOL), 1)
+    P_ref = ref["P_L"]
+    table.add("appendix-c", f"reference: physics.py DOP853 rtol {REFERENCE_RTOL:g}", t_ref,
+              note="every kink located; the yardstick")
+    emu = {}
+    for rtol in EMULATOR_RTOLS:
+        m = eai680.compile_patch(PATCH, case=case, until=until, set={"rtol": rtol})
+        t_run, res = median_time(lambda: simulate(m), repeat)
+        err = range_error(Run(res).trace("P_L"), P_ref)
+        emu[rtol] = (t_run, err)
+        table.add("appendix-c", f"emulator rtol {rtol:g}", t_run, res.stats["rhs_evaluations"],
+                  err, f"{res.stats['steps']} steps, {res.stats['events']} events")
+    t_emu, e_emu = emu[1e-8]
+    rhs = copying_rhs(p)
+    for method in SCIPY_METHODS:
+        best = None
+        for rtol in SCIPY_RTOLS[1:3] if quick else SCIPY_RTOLS:
+            def solve():
+                return solve_ivp(rhs, (0.0, until), [0.0, 0.0, 0.0, 0.0], method=method,
+                                 t_eval=t_eval, rtol=rtol, atol=[1e-13, 1e-11, 1e-8, 1e-14])
+            t_s, sol = median_time(solve, repeat)
+            if not sol.success or sol.y.shape[1] != len(t_eval):
+                table.add("appendix-c", f"scipy {method} rtol {rtol:g}", t_s,
+                          note=f"failed: {sol.message}")
+                continue
+            err = range_error(sol.y[2], P_ref)
+            table.add("appendix-c", f"scipy {method} rtol {rtol:g}", t_s, sol.nfev, err)
+            if err <= e_emu and (best is None or t_s < best[0]):
+                best = (t_s, rtol)
+        if best is None:
+            table.add("appendix-c", f"  emulator / {method} at matched accuracy",
+                      note=f"{method} never reached the emulator's {e_emu:.1e}")
+        else:
+            table.add("appendix-c", f"  emulator / {method} at matched accuracy",
+                      note=f"{t_emu / best[0]:.2f}x ({method} rtol {best[1]:g} vs emulator "
+                           f"rtol 1e-8)")
+    return {"model": model, "t_emu": t_emu, "err_emu": e_emu, "P_ref": P_ref, "t_eval": t_eval}
+
+
+# ------------------------------------------------------------------ 2. sweep
+def bench_sweep(table, repeat, quick, single):
+    """Slot: the 1000-variant sweep (omega 10..300 rad/s x G_a .05..0.2), emulator
+    (eai680.sweep, one vectorised batch) against a loop of scipy LSODA runs."""
+    if not hasattr(eai680, "sweep"):
+        table.add("sweep", "1000 variants, omega 10..300 x G_a .05..0.2",
+                  note="not measured: eai680.sweep does not exist yet")
+        return
+    table.add("sweep", "1000 variants", note="eai680.sweep exists: fill this slot")
+
+
+# ------------------------------------------------------ 3. N oscillators
+def oscillator_patch(n: int) -> str:
+    """N independent damped oscillators x'' + 2 zeta w x' + w^2 x = 0, w_k in 0.5..1 rad/s.
+
+    Each: A(3k+1) = v (integrator of -(w^2 x + 2 zeta w v)), A(3k+2) = -x, A(3k+3) = x;
+    pots P(3k+1) = w^2 x, P(3k+2) = 2 zeta w v, P(3k+3) the IC x0."""
+    lines = ["[machine]", f"until = {OSC_UNTIL}", f"sample = {OSC_SAMPLE}", "[elements]"]
+    for k in range(n):
+        w = oscillator_omega(k, n)
+        a, b, c = (f"A{3 * k + i:04d}" for i in (1, 2, 3))
+        pa, pb, pc = (f"P{3 * k + i:04d}" for i in (1, 2, 3))
+        lines += [f"{a} int in={pa}, {pb}",
+                  f"{b} int in={a} ic={pc}",
+                  f"{c} sum in={b} label=[x{k}/1]",
+                  f"{pa} pot in={c} k={w * w!r}",
+                  f"{pb} pot in={a} k={2 * OSC_ZETA * w!r}",
+                  f"{pc} pot in=+1 k={OSC_X0}"]
+    return "\n".join(lines) + "\n"
+
+
+def oscillator_omega(k, n):
+    return 0.5 + 0.5 * k / max(n - 1, 1)
+
+
+def oscillator_exact(t, n):
+    w = np.array([oscillator_omega(k, n) for k in range(n)])[:, None]
+    wd = w * math.sqrt(1 - OSC_ZETA ** 2)
+    return OSC_X0 * np.exp(-OSC_ZETA * w * t) * (np.cos(wd * t) + OSC_ZETA / math.sqrt(
+        1 - OSC_ZETA ** 2) * np.sin(wd * t))
+
+
+def bench_oscillators(table, repeat, sizes):
+    from scipy.integrate import solve_ivp
+    for n in sizes:
+        patch = parse_text(oscillator_patch(n), f"<{n} oscillators>")
+        t_comp, model = median_time(lambda: eai680.compile_patch(patch), 1 if n > 50 else repeat)
+        reps = 1 if n > 50 else repeat
+        t_run, res = median_time(lambda: simulate(model), reps)
+        r = Run(res)
+        x = np.array([r.trace(f"x{k}") for k in range(n)])
+        exact = oscillator_exact(r.t, n)
+        err_emu = float(np.max(np.abs(x - exact)))
+        w = np.array([oscillator_omega(k, n) for k in range(n)])
+
+        def rhs(t, y):
+            xs, vs = y[:n], y[n:]
+            return np.concatenate([vs, -w * w * xs - 2 * OSC_ZETA * w * vs])
+        y0 = np.concatenate([np.full(n, OSC_X0), np.zeros(n)])
+        m = model.values.machine
+        t_rk, sol = median_time(lambda: solve_ivp(rhs, (0, OSC_UNTIL), y0, method="RK45",
+                                                  t_eval=r.t, rtol=m["rtol"], atol=m["atol"]),
+                                reps)
+        err_rk = float(np.max(np.abs(sol.y[:n] - exact)))
+        label = f"N={n} ({model.n_sig} signals)"
+        table.add("oscillators", f"{label} emulator compile", t_comp)
+        table.add("oscillators", f"{label} emulator run", t_run, res.stats["rhs_evaluations"],
+                  err_emu, f"{t_run / t_rk:.1f}x RK45")
+        table.add("oscillators", f"{label} scipy RK45", t_rk, sol.nfev, err_rk)
+
+
+# ------------------------------------------------------------ 4. bdsim, PathSim
+def bench_block_simulators(table, repeat, quick, single):
+    from reference import physics
+    import peer_circuits
+    model = single["model"]
+    p = dict(model.values.params)
+    until = model.until_T / model.time_scale
+    for name in peer_circuits.SIMULATORS:
+        try:
+            run = peer_circuits.builder(name)
+        except ImportError as exc:
+            table.add("block sims", name, note=f"skipped (pip install -e '.[bench]'): {exc}")
+            continue
+        for rtol in (1e-6,) if quick else (1e-4, 1e-6, 1e-8):
+            t_s, (T, P) = median_time(lambda: run(model, rtol), 1)
+            t, keep = np.unique(np.clip(T / model.time_scale, 0.0, until), return_index=True)
+            ref = physics.solve(p, until, t, rtol=REFERENCE_RTOL)["P_L"]
+            err = range_error(P[keep], ref)
+            table.add("block sims", f"{name} rtol {rtol:g}", t_s, None, err,
+                      f"{t_s / single['t_emu']:.1f}x the emulator at rtol 1e-8")
+
+
+def collect(argv=None) -> Table:
+    """Run the sections the command line asks for; return the table (not printed)."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--sizes", default="1,10,100,200,500",
+                    help="numbers of oscillators (comma list)")
+    ap.add_argument("--quick", action="store_true", help="tiny sizes: a smoke test")
+    ap.add_argument("--no-block-sims", action="store_true", help="leave out bdsim and PathSim")
+    args = ap.parse_args(argv)
+    sizes = [int(s) for s in args.sizes.split(",")] if not args.quick else [1, 2]
+    repeat = 1 if args.quick else args.repeat
+    table = Table()
+    single = bench_single(table, repeat, args.quick)
+    bench_sweep(table, repeat, args.quick, single)
+    bench_oscillators(table, repeat, sizes)
+    if not args.no_block_sims:
+        bench_block_simulators(table, repeat, args.quick, single)
+    return table
+
+
+def main(argv=None):
+    collect(argv).print()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

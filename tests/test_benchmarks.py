@@ -1,0 +1,30 @@
+"""Smoke test of benchmarks/bench_peers.py at tiny sizes: every section runs and the
+accuracy figures it prints are sane. Not a timing test: no wall time is asserted."""
+from __future__ import annotations
+
+import os
+import sys
+
+import pytest
+
+pytest.importorskip("scipy")
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                                "benchmarks"))
+import bench_peers  # noqa: E402
+
+
+def test_bench_peers_quick_runs_every_section():
+    table = bench_peers.collect(["--quick", "--no-block-sims"])
+    rows = {r[1]: r for r in table.rows}
+    sections = {r[0] for r in table.rows}
+    assert sections == {"appendix-c", "sweep", "oscillators"}
+    # the emulator at its default tolerance is within 1e-7 of P_L's range of the
+    # tight reference (docs/ACCURACY.md: 1e-7 of full scale on every case)
+    assert float(rows["emulator rtol 1e-08"][4]) < 1e-7
+    for method in bench_peers.SCIPY_METHODS:
+        assert float(rows[f"scipy {method} rtol 1e-08"][4]) < 1e-5
+        assert rows[f"  emulator / {method} at matched accuracy"][5]
+    # the oscillators against their exact solution, at rtol 1e-8 / atol 1e-10 MU
+    assert float(rows["N=2 (13 signals) emulator run"][4]) < 1e-6
+    assert float(rows["N=2 (13 signals) scipy RK45"][4]) < 1e-6
+    assert "eai680.sweep" in rows["1000 variants, omega 10..300 x G_a .05..0.2"][5]
