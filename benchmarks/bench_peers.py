@@ -10,8 +10,8 @@ the ratios, which are measured in the same process minutes apart):
      (work-precision). Error: the largest |P_L - P_L_ref| over the samples, as a
      fraction of P_L's range, against a tight solution of the unscaled physics
      (tests/reference/physics.py, DOP853 at rtol 1e-12, every kink located). Then the
-     ratio emulator / peer at matched accuracy: the peer's cheapest tolerance that is
-     at least as accurate as the emulator's default run.
+     ratio emulator / peer at matched accuracy: for the emulator at rtol 1e-6 and at
+     1e-8, the peer's cheapest tolerance that is at least as accurate.
   2. the 1000-variant sweep of ``appendix-c`` (omega 10..300 rad/s x G_a .05..0.2):
      a slot, filled when ``eai680.sweep`` exists.
   3. growth with size: N independent damped oscillators as generated patches, the
@@ -48,6 +48,7 @@ EMULATOR_RTOLS = (1e-4, 1e-6, 1e-8)
 SCIPY_RTOLS = (1e-4, 1e-6, 1e-8, 1e-10)
 SCIPY_METHODS = ("RK45", "DOP853", "LSODA")
 REFERENCE_RTOL = 1e-12
+MATCHED_RTOLS = (1e-6, 1e-8)     # emulator runs each peer is matched against
 OSC_ZETA, OSC_X0, OSC_UNTIL, OSC_SAMPLE = 0.1, 0.5, 10.0, 0.01
 
 
@@ -136,10 +137,9 @@ def bench_single(table, repeat, quick):
         emu[rtol] = (t_run, err)
         table.add("appendix-c", f"emulator rtol {rtol:g}", t_run, res.stats["rhs_evaluations"],
                   err, f"{res.stats['steps']} steps, {res.stats['events']} events")
-    t_emu, e_emu = emu[1e-8]
     rhs = copying_rhs(p)
     for method in SCIPY_METHODS:
-        best = None
+        runs = []
         for rtol in SCIPY_RTOLS[1:3] if quick else SCIPY_RTOLS:
             def solve():
                 return solve_ivp(rhs, (0.0, until), [0.0, 0.0, 0.0, 0.0], method=method,
@@ -151,16 +151,19 @@ def bench_single(table, repeat, quick):
                 continue
             err = range_error(sol.y[2], P_ref)
             table.add("appendix-c", f"scipy {method} rtol {rtol:g}", t_s, sol.nfev, err)
-            if err <= e_emu and (best is None or t_s < best[0]):
-                best = (t_s, rtol)
-        if best is None:
-            table.add("appendix-c", f"  emulator / {method} at matched accuracy",
-                      note=f"{method} never reached the emulator's {e_emu:.1e}")
-        else:
-            table.add("appendix-c", f"  emulator / {method} at matched accuracy",
-                      note=f"{t_emu / best[0]:.2f}x ({method} rtol {best[1]:g} vs emulator "
-                           f"rtol 1e-8)")
-    return {"model": model, "t_emu": t_emu, "err_emu": e_emu, "P_ref": P_ref, "t_eval": t_eval}
+            runs.append((t_s, rtol, err))
+        for e_rtol in MATCHED_RTOLS:
+            t_e, e_e = emu[e_rtol]
+            ok = [r for r in runs if r[2] <= e_e]
+            what = f"  emulator rtol {e_rtol:g} / {method}, matched accuracy"
+            if not ok:
+                table.add("appendix-c", what, note=f"{method} never as accurate ({e_e:.1e})")
+                continue
+            t_s, rtol, _ = min(ok)
+            table.add("appendix-c", what, note=f"{t_e / t_s:.2f}x ({method} at rtol {rtol:g})")
+    t_emu, e_emu = emu[1e-8]
+    return {"model": model, "t_emu": t_emu, "err_emu": e_emu, "P_ref": P_ref, "t_eval": t_eval,
+            "emu": emu}
 
 
 # ------------------------------------------------------------------ 2. sweep
@@ -252,8 +255,12 @@ def bench_block_simulators(table, repeat, quick, single):
             t, keep = np.unique(np.clip(T / model.time_scale, 0.0, until), return_index=True)
             ref = physics.solve(p, until, t, rtol=REFERENCE_RTOL)["P_L"]
             err = range_error(P[keep], ref)
-            table.add("block sims", f"{name} rtol {rtol:g}", t_s, None, err,
-                      f"{t_s / single['t_emu']:.1f}x the emulator at rtol 1e-8")
+            # against the cheapest emulator run that is at least as accurate
+            t_e, e_rtol = min((t, r) for r, (t, e) in single["emu"].items() if e <= err) \
+                if any(e <= err for _, e in single["emu"].values()) else (None, None)
+            note = (f"{t_s / t_e:.1f}x the emulator at rtol {e_rtol:g} (as accurate or better)"
+                    if t_e else "more accurate than every emulator run")
+            table.add("block sims", f"{name} rtol {rtol:g} (build + run)", t_s, None, err, note)
 
 
 def collect(argv=None) -> Table:

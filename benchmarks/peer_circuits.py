@@ -159,7 +159,9 @@ def run_pathsim(model, rtol, label="P_L"):
 def builder(name):
     """The runner of a peer; ImportError when its package is not installed."""
     if name == "bdsim":
-        import bdsim  # noqa: F401
+        import bdsim
+        with contextlib.redirect_stdout(io.StringIO()):
+            bdsim.BDSim(graphics=False)     # its first construction sets up (~1 s), untimed
         return run_bdsim
     if name == "PathSim":
         import pathsim  # noqa: F401

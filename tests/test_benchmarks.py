@@ -23,7 +23,7 @@ def test_bench_peers_quick_runs_every_section():
     assert float(rows["emulator rtol 1e-08"][4]) < 1e-7
     for method in bench_peers.SCIPY_METHODS:
         assert float(rows[f"scipy {method} rtol 1e-08"][4]) < 1e-5
-        assert rows[f"  emulator / {method} at matched accuracy"][5]
+        assert rows[f"  emulator rtol 1e-08 / {method}, matched accuracy"][5]
     # the oscillators against their exact solution, at rtol 1e-8 / atol 1e-10 MU
     assert float(rows["N=2 (13 signals) emulator run"][4]) < 1e-6
     assert float(rows["N=2 (13 signals) scipy RK45"][4]) < 1e-6

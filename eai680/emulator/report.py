@@ -64,10 +64,8 @@ class TraceLayout:
         self.label_names = [name for name, _, _ in labels]
         self.label_sigs = np.array([sig for _, sig, _ in labels], dtype=int)
         self.label_factors = np.array([f for _, _, f in labels], dtype=float)
-        self.out_sigs = np.arange(1, model.n_sig)
         self.names = list(TRACE_FIXED) + self.label_names + list(model.signals[1:])
-        owner = {el.label.name: el for el in reversed(list(model.elements.values()))
-                 if el.label is not None and el.label.name}
+        owner = {name: model.elements[model.signals[sig]] for name, sig, _ in labels}
         self.label_units = {n: label_unit(model, owner[n].label.scale.text) for n in self.label_names}
         self.label_texts = {n: owner[n].label.text for n in self.label_names}
         self.label_owners = {n: owner[n].id for n in self.label_names}
@@ -86,7 +84,7 @@ class TraceLayout:
     def table(self, T, Y) -> np.ndarray:
         """The trace rows of samples T (computer s) and Y (MU) as one float array."""
         k, nl = len(T), len(self.label_names)
-        M = np.empty((k, 2 + nl + len(self.out_sigs)))
+        M = np.empty((k, 2 + nl + self.model.n_sig - 1))
         M[:, 0] = T
         M[:, 1] = T / self.time_scale
         M[:, 2:2 + nl] = Y[:, self.label_sigs] * self.label_factors
@@ -102,8 +100,8 @@ def format_rows(M: np.ndarray) -> str:
     FORMAT_ROWS rows, and a column that is constant over those rows (a pot on a
     reference, a held integrator) is formatted once and written into the row template.
     """
-    if not M.size:
-        return "\n" * len(M)
+    if not len(M):
+        return ""
     parts = []
     for i in range(0, len(M), FORMAT_ROWS):
         block = M[i:i + FORMAT_ROWS]
