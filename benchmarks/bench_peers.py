@@ -12,6 +12,8 @@ the ratios, which are measured in the same process minutes apart):
      (tests/reference/physics.py, DOP853 at rtol 1e-12, every kink located). Then the
      ratio emulator / peer at matched accuracy: for the emulator at rtol 1e-6 and at
      1e-8, the peer's cheapest tolerance that is at least as accurate.
+     Beside it: trace.csv of a 2 s run written cell by cell (as before the streaming
+     writer) and by the streaming writer, with a check that the bytes are identical.
   2. the 1000-variant sweep of ``appendix-c`` (omega 10..300 rad/s x G_a .05..0.2):
      a slot, filled when ``eai680.sweep`` exists.
   3. growth with size: N independent damped oscillators as generated patches, the
@@ -25,6 +27,8 @@ the ratios, which are measured in the same process minutes apart):
 from __future__ import annotations
 
 import argparse
+import csv
+import io
 import math
 import os
 import statistics
@@ -39,6 +43,7 @@ sys.path.insert(0, ROOT)
 sys.path.insert(0, os.path.join(ROOT, "tests"))
 
 import eai680  # noqa: E402
+from eai680.emulator import report  # noqa: E402
 from eai680.emulator.api import Run  # noqa: E402
 from eai680.emulator.patchfile import parse_text  # noqa: E402
 from eai680.emulator.solver import simulate  # noqa: E402
@@ -166,6 +171,31 @@ def bench_single(table, repeat, quick):
             "emu": emu}
 
 
+# ------------------------------------------------------------- trace.csv writer
+def cell_by_cell_csv(run) -> str:
+    """trace.csv as it was written before the streaming writer: csv.writer, one
+    f-string per number (the bytes both must give)."""
+    names = ["T", "t"] + run.labels + list(run.model.signals[1:])
+    cols = ([run.T, run.t] + [run.trace(n) for n in run.labels]
+            + [run.result.Y[:, s] for s in range(1, run.model.n_sig)])
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(names)
+    for i in range(len(run.T)):
+        w.writerow([f"{c[i] + 0.0:.10g}" for c in cols])
+    return buf.getvalue()
+
+
+def bench_writer(table, repeat, quick):
+    r = eai680.run(PATCH, case="appendix-c", until=0.05 if quick else 2.0)
+    t_old, old = median_time(lambda: cell_by_cell_csv(r), repeat)
+    t_new, new = median_time(lambda: report.trace_csv(r), repeat)
+    what = f"trace.csv of {len(r.T)} rows x {len(old.splitlines()[0].split(','))} columns"
+    table.add("trace.csv", f"{what}, cell by cell (before)", t_old)
+    table.add("trace.csv", f"{what}, streamed writer", t_new,
+              note=f"{t_old / t_new:.1f}x faster, bytes {'identical' if old == new else 'DIFFER'}")
+
+
 # ------------------------------------------------------------------ 2. sweep
 def bench_sweep(table, repeat, quick, single):
     """Slot: the 1000-variant sweep (omega 10..300 rad/s x G_a .05..0.2), emulator
@@ -276,6 +306,7 @@ def collect(argv=None) -> Table:
     repeat = 1 if args.quick else args.repeat
     table = Table()
     single = bench_single(table, repeat, args.quick)
+    bench_writer(table, repeat, args.quick)
     bench_sweep(table, repeat, args.quick, single)
     bench_oscillators(table, repeat, sizes)
     if not args.no_block_sims:

@@ -17,7 +17,8 @@ def test_bench_peers_quick_runs_every_section():
     table = bench_peers.collect(["--quick", "--no-block-sims"])
     rows = {r[1]: r for r in table.rows}
     sections = {r[0] for r in table.rows}
-    assert sections == {"appendix-c", "sweep", "oscillators"}
+    assert sections == {"appendix-c", "trace.csv", "sweep", "oscillators"}
+    assert rows["trace.csv of 101 rows x 81 columns, streamed writer"][5].endswith("identical")
     # the emulator at its default tolerance is within 1e-7 of P_L's range of the
     # tight reference (docs/ACCURACY.md: 1e-7 of full scale on every case)
     assert float(rows["emulator rtol 1e-08"][4]) < 1e-7
