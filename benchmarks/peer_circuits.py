@@ -86,6 +86,17 @@ def element_functions(model):
     return order, integ
 
 
+def evaluate(model, x):
+    """Every node's value at integrator state x, through the peers' element functions
+    (what both peers compute; tests compare it with the emulator's own evaluation)."""
+    order, integ = element_functions(model)
+    v = {ONE: 1.0}
+    v.update({n: float(xi) for (n, *_), xi in zip(integ, x)})
+    for n, deps, f in order:
+        v[n] = f(*(v[d] for d in deps))
+    return v
+
+
 def fixed_arity(f, n):
     """f as a function of exactly n positional arguments (the peers read the arity)."""
     args = ", ".join(f"u{i}" for i in range(n))

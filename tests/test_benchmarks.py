@@ -29,3 +29,25 @@ def test_bench_peers_quick_runs_every_section():
     assert float(rows["N=2 (13 signals) emulator run"][4]) < 1e-6
     assert float(rows["N=2 (13 signals) scipy RK45"][4]) < 1e-6
     assert "eai680.sweep" in rows["1000 variants, omega 10..300 x G_a .05..0.2"][5]
+
+
+def test_peer_circuit_is_the_emulators_circuit(patches_dir):
+    """The element-for-element translation bdsim and PathSim run computes what the
+    emulator computes, at states away from every switching surface (to rounding)."""
+    import numpy as np
+
+    import eai680
+    import peer_circuits
+    from eai680.emulator.circuit import Circuit
+
+    model = eai680.compile_patch(str(patches_dir / "copying_system.patch"), case="appendix-c")
+    circ = Circuit(model)
+    rng = np.random.default_rng(7)
+    for _ in range(5):
+        x = rng.uniform(-0.5, 0.5, len(model.x0))
+        circ.set_bits(circ.consistent_bits(x))
+        y = circ.signals(x)[0]
+        v = peer_circuits.evaluate(model, x)
+        for sig, name in enumerate(model.signals):
+            if name in v and sig:
+                assert v[name] == pytest.approx(y[sig], rel=1e-12, abs=1e-12), name
