@@ -27,8 +27,9 @@ UNITS_COLUMNS = ("column", "unit", "what")
 OVERLOAD_COLUMNS = ("element", "label", "first_T", "first_t", "peak_MU", "time_over")
 #: trace.csv numbers: 10 significant digits (the run is good to ~1e-8 of full scale)
 TRACE_FORMAT = "%.10g"
-#: rows formatted by one string operation; bounds the text held at once (~2 MB)
-FORMAT_ROWS = 1024
+#: numbers formatted by one string operation (rows of a chunk are taken this many
+#: numbers at a time): bounds what the writer holds at once to a few MB, however wide
+FORMAT_VALUES = 65536
 
 # A scale parameter's comment that states a unit: one or more bracketed computer
 # variables, a comma, the unit, then optionally " (...)", ": ..." or "; ..." remarks:
@@ -96,20 +97,16 @@ class TraceLayout:
 def format_rows(M: np.ndarray) -> str:
     """CSV text of a float array, each number as ``TRACE_FORMAT``.
 
-    Fast with the same bytes as formatting number by number: one % operation per
-    FORMAT_ROWS rows, and a column that is constant over those rows (a pot on a
-    reference, a held integrator) is formatted once and written into the row template.
+    Fast with the same bytes as formatting number by number: one % operation for the
+    whole array, and a column that is constant over its rows (a pot on a reference, a
+    held integrator) is formatted once and written into the row template.
     """
     if not len(M):
         return ""
-    parts = []
-    for i in range(0, len(M), FORMAT_ROWS):
-        block = M[i:i + FORMAT_ROWS]
-        const = (block == block[0]).all(axis=0)
-        row = ",".join([TRACE_FORMAT % v if c else TRACE_FORMAT
-                        for v, c in zip(block[0].tolist(), const)]) + "\n"
-        parts.append((row * len(block)) % tuple(block[:, ~const].ravel().tolist()))
-    return "".join(parts)
+    const = (M == M[0]).all(axis=0)
+    row = ",".join([TRACE_FORMAT % v if c else TRACE_FORMAT
+                    for v, c in zip(M[0].tolist(), const)]) + "\n"
+    return (row * len(M)) % tuple(M[:, ~const].ravel().tolist())
 
 
 class LabelStats:
@@ -165,9 +162,12 @@ class TraceWriter:
         self.fh.write(buf.getvalue())
 
     def write(self, T, Y) -> None:
-        M = self.layout.table(np.asarray(T, dtype=float), np.asarray(Y, dtype=float))
-        self.fh.write(format_rows(M))
-        self.stats.add(T, M)
+        T, Y = np.asarray(T, dtype=float), np.asarray(Y, dtype=float)
+        step = max(1, FORMAT_VALUES // len(self.layout.names))
+        for i in range(0, len(T), step):
+            M = self.layout.table(T[i:i + step], Y[i:i + step])
+            self.fh.write(format_rows(M))
+            self.stats.add(T[i:i + step], M)
 
     def close(self) -> None:
         self.fh.flush()
