@@ -267,3 +267,12 @@ def test_a_full_disk_or_ctrl_c_mid_trace_leaves_no_file_behind(cli, patches_dir,
     assert rc == 130
     assert err.startswith("this run failed: removed the previous run's ")
     assert outputs(tmp_path) == []
+
+
+def test_out_that_is_a_file_is_refused_in_one_line(cli, patches_dir, tmp_path):
+    f = tmp_path / "f"
+    f.write_text("mine\n")
+    rc, stdout, err = cli("run", patches_dir / "first_order_decay.patch", "--out", f)
+    assert (rc, stdout) == (2, "")
+    assert err == f"error: {f}: not a folder, cannot write trace.csv in it\n"
+    assert f.read_text() == "mine\n"

@@ -144,6 +144,8 @@ class OutputSet:
         try:
             os.makedirs(self.dir, exist_ok=True)
             fd, tmp = tempfile.mkstemp(dir=self.dir, prefix=TMP_PREFIX, suffix="-" + name)
+        except (FileExistsError, NotADirectoryError):
+            raise UsageError(f"{self.dir}: not a folder, cannot write {name} in it") from None
         except OSError as exc:
             raise UsageError(f"{self.dir}: cannot write {name} there: "
                              f"{exc.strerror or exc}") from None
