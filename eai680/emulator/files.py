@@ -221,5 +221,3 @@ class OutputSet:
                 removed.append(p)
         return removed
 
-
-# ------------------------------------------------------------------ editing
