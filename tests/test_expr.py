@@ -1,4 +1,4 @@
-"""Safe expressions (emulator/expr.py): what evaluates, what is refused and where."""
+"""Safe expressions (expr.py): what evaluates, what is refused and where."""
 from __future__ import annotations
 
 import math
@@ -6,7 +6,7 @@ import warnings
 
 import pytest
 
-from eai680.emulator.expr import (FUNCTIONS, MAX_EXPR_CHARS, ExprError, evaluate_all,
+from eai680.expr import (FUNCTIONS, MAX_EXPR_CHARS, ExprError, evaluate_all,
                                   parse_expr)
 
 NOT_ALLOWED = ("only numbers, parameter names, + - * / **, comparisons, 'a if c else b' "

@@ -22,7 +22,7 @@ from hypothesis import strategies as st
 
 from eai680.blocks import KINDS
 from eai680.emulator.compile import compile_patch
-from eai680.emulator.expr import ExprError, FUNCTIONS, parse_expr
+from eai680.expr import ExprError, FUNCTIONS, parse_expr
 from eai680.emulator.patchfile import parse_text
 from eai680.emulator.settings import BY_NAME as MACHINE_SETTINGS
 from eai680.emulator.solver import simulate

@@ -10,7 +10,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-from ..emulator.expr import Expr, ExprError, parse_expr
+from ..expr import Expr, ExprError, parse_expr
 
 # --- conventions, named once -------------------------------------------------
 #: Summers and integrators invert: out = -(sum of gain_i * x_i).

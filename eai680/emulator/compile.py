@@ -22,7 +22,7 @@ from ..blocks.base import IC_SIGN, REFERENCES, Conn, ExprField, Label
 from ..blocks.stamps import ONE, surfaces
 from ..errors import Diagnostic, PatchErrors
 from .circuit import Circuit
-from .expr import ExprError
+from ..expr import ExprError
 from .patchfile import Patch
 from .resolve import Values, resolve
 

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from ..blocks.base import Choice, Conn, ExprField, Label, LogicRef, Points
 from ..errors import Diagnostic, PatchErrors, UsageError
 from .compile import compile_patch
-from .expr import Expr, ExprError, parse_expr
+from ..expr import Expr, ExprError, parse_expr
 from . import settings
 from .files import atomic_write, check_replaceable, remove_stale_temporaries
 from .patchfile import (_FIELD_SPLIT, ELEMENT, MACHINE, NAME_RE, PARAMETER, POT, Patch,

@@ -23,7 +23,7 @@ from ..blocks import KINDS
 from ..blocks.base import ID_RE, Conn, FieldParseError, parse_field
 from ..errors import Diagnostic, PatchErrors, UsageError
 from . import settings
-from .expr import CONSTANTS, Expr, ExprError, parse_expr
+from ..expr import CONSTANTS, Expr, ExprError, parse_expr
 from .files import read_bytes
 
 MAX_PATCH_BYTES = 2_000_000  # far above any hand-written patch; refuse junk early

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 from ..errors import Diagnostic, UsageError
 from . import settings
-from .expr import ExprError, evaluate_all, parse_expr
+from ..expr import ExprError, evaluate_all, parse_expr
 from .patchfile import MACHINE, PARAMETER, POT, NAME_RE, Patch
 
 MAX_TRACE_ROWS = 5e6  # rows of a trace a run may hold (~ until / sample)

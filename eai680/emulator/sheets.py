@@ -22,9 +22,9 @@ from dataclasses import dataclass, field
 
 from ..blocks.base import Conn, ExprField, Label, LogicRef
 from ..errors import PatchErrors, UsageError
+from ..expr import ExprError, parse_expr
 from .circuit import Circuit
 from .compile import POT_POOR_ACCURACY, compile_patch
-from .expr import ExprError, parse_expr
 from .files import read_bytes
 from .patchfile import Patch
 from .resolve import resolve

@@ -35,7 +35,7 @@ import numpy as np
 from ..errors import Diagnostic, PatchErrors, UsageError
 from ..blocks.stamps import ONE, ROWS
 from .circuit import Circuit
-from .expr import ExprError, parse_expr
+from ..expr import ExprError, parse_expr
 
 #: Default tolerance, MU of the variable's full scale. The static check is exact
 #: arithmetic (the same numbers through two routes, rounding only near 1e-15), so any
