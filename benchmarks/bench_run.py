@@ -27,7 +27,9 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.dirname(HERE))
 
 import eai680  # noqa: E402
-from eai680.blocks.stamps import ROWS  # noqa: E402
+from eai680.blocks.fngen import FunctionGen  # noqa: E402
+from eai680.blocks.highgain import HighGain  # noqa: E402
+from eai680.blocks.multiplier import Multiplier  # noqa: E402
 from eai680.emulator.circuit import Circuit  # noqa: E402
 from eai680.emulator.solver import simulate  # noqa: E402
 
@@ -42,25 +44,27 @@ def walk_diagram(model, circ, x):
     bits = circ.bits
     for lin, nl in model.levels:
         for el in lin:
-            y[el.sig] = sum(c * y.get(s, 0.0) for s, c in ROWS[el.kind.keyword](el, bits))
-        for key, els in nl.items():
+            y[el.sig] = sum(c * y.get(s, 0.0) for s, c in el.row(bits))
+        for els in nl.values():
             for el in els:
-                if key == "mul":
+                if isinstance(el, Multiplier):
                     (a, ga), (b, gb) = el.ins
-                    y[el.sig] = -ga * y[a] * gb * y[b] / el.p.get("mul_k", 1.0)
-                elif key == "sqrt":
+                    y[el.sig] = -ga * y[a] * gb * y[b] / el.fb_k
+                elif isinstance(el, HighGain) and el.form == "sqrt":
                     S = sum(g * y[s] for s, g in el.ins)
-                    y[el.sig] = -np.sqrt(max(S * el.p.get("mul_k", 1.0) / el.p.get("fb_gain", 1.0), 0.0))
-                elif key == "div":
+                    y[el.sig] = -np.sqrt(max(S * el.mul_k / el.fb_gain, 0.0))
+                elif isinstance(el, HighGain):
                     S = sum(g * y[s] for s, g in el.ins)
-                    y[el.sig] = S * el.p.get("mul_k", 1.0) / el.p.get("fb_gain", 1.0) / y[el.p["divisor"]]
-                else:
-                    xs = [p[0] for p in el.p["points"]]
-                    ys = [p[1] for p in el.p["points"]]
+                    y[el.sig] = S * el.mul_k / el.fb_gain / y[el.divisor]
+                elif isinstance(el, FunctionGen):
+                    xs = [p[0] for p in el.points]
+                    ys = [p[1] for p in el.points]
                     y[el.sig] = float(np.interp(el.ins[0][1] * y[el.ins[0][0]], xs, ys))
+                else:
+                    raise NotImplementedError(f"no reference for {el.id} ({el.keyword})")
     out = []
     for el in model.integrators:
-        out.append(-el.p["rate"] * sum(g * y[s] for s, g in el.ins))
+        out.append(-el.rate * sum(g * y[s] for s, g in el.ins))
     return np.array(out)
 
 

@@ -95,7 +95,7 @@ def test_set_machine_and_cases(small):
     p = eai680.load(str(small))
     assert p.cases["fast"].get("P001").text == "0.7"
     m = eai680.compile_patch(p, "fast")
-    assert m.elements["P001"].p["k"] == 0.7 and m.values.params["a"] == 0.95
+    assert m.elements["P001"].k == 0.7 and m.values.params["a"] == 0.95
     assert eai680.compile_patch(p, "empty").values.params["x0"] == 0.6
 
 

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-from eai680.blocks.base import IC_SIGN, INVERTING, MULTIPLIER_SIGN
+from eai680.blocks import integrator, multiplier, summer
 from eai680.errors import RunFault
 
 EXACT = 1e-13   # MU: algebraic outputs of exact (polynomial) signals, rounding only
@@ -40,32 +40,53 @@ def events(run, element):
 
 
 # ------------------------------------------------------------------ conventions
+# Each convention is checked twice: the output has the machine's sign (a literal here,
+# so a wrong constant fails), and the output follows the named constant (flipping it
+# where the kind applies the sign flips the output, so a literal sign in the code fails).
 def test_summers_invert(run_text):
     """Convention: a summer outputs -(sum of gain_i * x_i)."""
-    assert INVERTING == -1.0
     r = run_text(patch("P001 pot in=+1 k=0.25\nA001 sum in=P001\n", until=0.1))
-    assert r.mu("A001")[0] == INVERTING * 0.25
+    assert r.mu("A001")[0] == -0.25
 
 
 def test_integrators_invert(run_text):
     """Convention: d(out)/dT = -(sum of gain_i * x_i): integrating +1 gives -T."""
     r = run_text(patch("A001 int in=+1\n"))
-    assert_allclose(r.mu("A001"), INVERTING * r.T, rtol=0, atol=EXACT)
+    assert_allclose(r.mu("A001"), -r.T, rtol=0, atol=EXACT)
 
 
 def test_integrator_in_ic_outputs_minus_its_ic_input(run_text):
     """Convention: in IC an integrator outputs minus its IC input."""
-    assert IC_SIGN == -1.0
     r = run_text(patch("P001 pot in=+1 k=0.3\nA001 int in=-1 ic=P001 mode=IC\n"))
-    assert_allclose(r.mu("A001"), IC_SIGN * 0.3, rtol=0, atol=0)
+    assert_allclose(r.mu("A001"), -0.3, rtol=0, atol=0)
 
 
 def test_multiplier_sign(run_text):
     """Convention: a multiplier outputs -x*y (EAI quarter-square)."""
-    assert MULTIPLIER_SIGN == -1.0
     r = run_text(patch("P001 pot in=+1 k=0.5\nP002 pot in=+1 k=0.6\nM01 mul x=P001 y=P002\n",
                        until=0.1))
-    assert_allclose(r.mu("M01"), MULTIPLIER_SIGN * 0.5 * 0.6, rtol=0, atol=EXACT)
+    assert_allclose(r.mu("M01"), -0.5 * 0.6, rtol=0, atol=EXACT)
+
+
+CONVENTIONS = [   # (module applying it, constant, patch, element, output with the constant at +1)
+    (summer, "INVERTING", "P001 pot in=+1 k=0.25\nA001 sum in=P001\n", "A001", 0.25),
+    (integrator, "INVERTING", "A001 int in=+1 label=[x/1]\n", "A001", "T"),
+    (integrator, "IC_SIGN", "P001 pot in=+1 k=0.3\nA001 int in=-1 ic=P001 mode=IC\n", "A001", 0.3),
+    (integrator, "IC_SIGN", "P001 pot in=+1 k=0.3\nA001 int in=-1 ic=P001 label=[x/1]\n", "A001",
+     "0.3+T"),
+    (multiplier, "MULTIPLIER_SIGN", "P001 pot in=+1 k=0.5\nP002 pot in=+1 k=0.6\n"
+                                    "M01 mul x=P001 y=P002\n", "M01", 0.3),
+]
+
+
+@pytest.mark.parametrize("module, name, text, element, flipped", CONVENTIONS)
+def test_conventions_are_applied_by_their_constants(run_text, monkeypatch, module, name, text,
+                                                     element, flipped):
+    monkeypatch.setattr(module, name, +1.0)
+    r = run_text(patch(text, until=0.5))
+    T = r.T
+    expected = {"T": T, "0.3+T": 0.3 + T}.get(flipped, flipped)
+    assert_allclose(r.mu(element), expected * np.ones_like(T), rtol=0, atol=EXACT)
 
 
 # ------------------------------------------------------------- references, pots
@@ -412,6 +433,37 @@ def test_function_generator_extends_its_end_segments(run_text):
     x = np.sin(r.T)
     expected = np.where(x < 0, -0.2 * x, 0.8 * x)   # slope -0.2 below 0, 0.8 above
     assert_allclose(r.mu("F01"), expected, rtol=0, atol=OSC_TOL)
+
+
+def test_function_generator_corners_are_located_events(run_text):
+    """A ramp through three segments into an integrator: the output is piecewise
+    quadratic, which the stepper reproduces to rounding only if every breakpoint is a
+    located event (a corner inside a step costs ~1e-11 and rejected steps)."""
+    r = run_text(patch(RAMP + "F01 fn in=A090 points=0:0, 0.3:0.3, 0.6:0, 1:0.4\n"
+                              "A001 int in=F01\n", sample=0.01))
+    T = r.T
+    f = np.interp(T, [0, 0.3, 0.6, 1], [0, 0.3, 0, 0.4])
+    area = np.where(T < 0.3, T ** 2 / 2,
+                    np.where(T < 0.6, 0.045 + 0.3 * (T - 0.3) - (T - 0.3) ** 2 / 2,
+                             0.09 + (T - 0.6) ** 2 / 2))
+    assert_allclose(r.mu("F01"), f, rtol=0, atol=EXACT)
+    assert_allclose(r.mu("A001"), -area, rtol=0, atol=EXACT)
+    assert [(round(t, 12), bit) for t, bit in events(r, "F01")] == [(0.3, True), (0.6, True)]
+    assert r.result.stats["rejected"] == 0
+
+
+def test_function_generator_in_a_loop_follows_the_exact_piecewise_solution(run_text):
+    """dx/dT = -f(x), f with slopes 0.5 on [0, 0.5] and 1.5 above, from x = 0.9:
+    x = 1/3 + (0.9 - 1/3) exp(-1.5 T) down to the corner at 0.5 (T1), then
+    x = 0.5 exp(-0.5 (T - T1)); the corner is one located event."""
+    r = run_text(patch("A001 int in=F01 ic=-0.9\nF01 fn in=A001 points=0:0, 0.5:0.25, 1:1\n",
+                       until=3, sample=0.01))
+    T = r.T
+    T1 = math.log((0.9 - 1 / 3) / (0.5 - 1 / 3)) / 1.5
+    x = np.where(T < T1, 1 / 3 + (0.9 - 1 / 3) * np.exp(-1.5 * T), 0.5 * np.exp(-0.5 * (T - T1)))
+    assert_allclose(r.mu("A001"), x, rtol=0, atol=OSC_TOL)
+    ((t, bit),) = events(r, "F01")
+    assert (t, bit) == (pytest.approx(T1, abs=EVENT_TOL), False)
 
 
 def test_function_generator_breakpoints_must_increase(diagnostics_of):

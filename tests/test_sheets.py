@@ -267,7 +267,7 @@ def test_fig_a3_1_overlap_pots_read_five_hundredths():
     import eai680
     model = eai680.compile_patch("patches/copying_system.patch", case="appendix-c-overlap")
     for pot in ("P031", "P038"):
-        assert round(model.elements[pot].p["k"], 4) == 0.05
+        assert round(model.elements[pot].k, 4) == 0.05
 
 
 BROKEN = """
@@ -310,9 +310,9 @@ def test_sheet_shows_the_setting_the_run_uses(write_patch, cli, resolution, k, r
         A001 int in=P001 label=[x/1]
         """)
     model = compile_patch(eai680.load(path))
-    assert model.elements["P001"].p["k"] == pytest.approx(run_uses, abs=1e-15)
+    assert model.elements["P001"].k == pytest.approx(run_uses, abs=1e-15)
     rows, _ = sheets.pot_sheet(eai680.load(path))
-    assert rows[0].value == model.elements["P001"].p["k"] and rows[0].setting == setting
+    assert rows[0].value == model.elements["P001"].k and rows[0].setting == setting
     rc, out, _ = cli("pots", path, "--format", "csv")
     assert rc == 0 and f"P001,{k},{k},{run_uses:g},{setting}," in out
 

@@ -133,7 +133,7 @@ def test_sine_generator_holds_its_period_over_100_cycles(sine_run):
 def test_sine_generator_pots_are_appendix_c_settings(patches_dir):
     model = eai680.compile_patch(str(patches_dir / "sine_generator.patch"))
     for pot in ("P045", "P015"):
-        assert model.elements[pot].p["k"] == pytest.approx(0.01, rel=1e-15)
+        assert model.elements[pot].k == pytest.approx(0.01, rel=1e-15)
 
 
 # ----------------------------------------------------------- first-order decay
@@ -146,7 +146,7 @@ def test_first_order_decay(patches_dir, rtol, case, tau):
     # The error stays below ~1.5 rtol of the value (measured 1.3e-6, 1.5e-8, 3.6e-9
     # relative) plus atol 1e-10 MU = 1e-8 V; the bound is 3 rtol + 2 atol.
     assert_allclose(r.trace("v"), exact, rtol=3 * rtol, atol=2e-8)
-    assert r.model.elements["P001"].p["k"] == pytest.approx(1 / (100 * tau), rel=1e-15)
+    assert r.model.elements["P001"].k == pytest.approx(1 / (100 * tau), rel=1e-15)
 
 
 # ------------------------------------------------------------------ mass-spring
@@ -181,7 +181,7 @@ def test_damped_mass_spring(patches_dir, rtol, case, zeta):
 def test_mass_spring_default_case_is_light(patches_dir):
     r = eai680.run(str(patches_dir / "mass_spring.patch"), until=0.2)
     assert r.model.values.case == "light"
-    assert r.model.elements["P001"].p["k"] == pytest.approx(8 / (10 * 2 * 10), rel=1e-15)
+    assert r.model.elements["P001"].k == pytest.approx(8 / (10 * 2 * 10), rel=1e-15)
 
 
 # ---------------------------------------------------------------- bouncing ball

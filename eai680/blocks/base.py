@@ -1,9 +1,8 @@
-"""What every element kind declares: its ports and parameters as data.
+"""The conventions of the machine, and the typed values of an element's fields.
 
-A kind is a small class with a keyword (``pot``), an id prefix (``P``), a one-line
-syntax string that the parser and its error messages both use, and a tuple of
-FieldSpec. The parser turns field text into the typed values below (Conn, Label,
-LogicRef, Expr); nothing is evaluated until compile time.
+A kind (kind.Element) declares its fields as a tuple of FieldSpec; the parser turns
+the text of each field into the typed values below (Conn, Label, LogicRef, Expr) with
+``parse_field``; nothing is evaluated until compile time.
 """
 from __future__ import annotations
 
@@ -19,8 +18,6 @@ INVERTING = -1.0
 IC_SIGN = -1.0
 #: Multipliers give out = -x*y in machine units (EAI quarter-square convention).
 MULTIPLIER_SIGN = -1.0
-#: 1 machine unit (MU) = the reference voltage; every signal is a fraction of it.
-MU = 1.0
 #: Reference sources written in a patch as inputs: "+1" and "-1" machine units.
 REFERENCES = {"+1": 1.0, "-1": -1.0, "+REF": 1.0, "-REF": -1.0}
 
@@ -215,24 +212,3 @@ def parse_field(spec: FieldSpec, text: str, col: int):
                                   f"'{spec.name}', found '{s}'", col)
         return Choice(s, col)
     raise AssertionError(f"unknown field type {t}")  # a programming error in a block
-
-
-@dataclass
-class Kind:
-    """Base of element kinds. Subclasses set the class attributes below."""
-
-    keyword = ""
-    prefix = ""
-    syntax = ""
-    doc = ""
-    fields: tuple = ()
-    analog_output = True      # False for comparators: their output is logic
-    linear = True             # linear in its inputs once its regime bits are latched
-    amplifier = False         # an amplifier output: checked for overload
-
-    @classmethod
-    def spec(cls, name):
-        for f in cls.fields:
-            if f.name == name:
-                return f
-        return None

@@ -13,12 +13,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..blocks.stamps import ONE, ROWS
-
-DOMAIN_TOL = 1e-9  # MU: a square-root input this far below 0 is a real sign fault, not rounding
+from ..blocks.kind import ONE
 
 
 class Circuit:
+    """The evaluation of one compiled model (see compile.CompiledModel for its arrays)."""
+
     def __init__(self, model):
         self.m = model
         n = model.n_sig
@@ -34,75 +34,23 @@ class Circuit:
             for j, c in s.row:
                 self.S[i, j] += c
             self.off0[i], self.off1[i] = s.off0, s.off1
-        self.ic_mode = np.array([el.p["mode"] == "IC" for el in model.integrators], dtype=bool)
-        self.static_op = np.array([el.p["mode"] == "OP" for el in model.integrators], dtype=bool)
+        machine = model.values.machine
         self.groups = []
         for lin, nl in model.levels:
             lin_idx = np.array([el.sig for el in lin], dtype=int)
-            nlg = []
-            for key, els in nl.items():
-                nlg.append((key, self._group(key, els)))
-            self.groups.append((lin, lin_idx, nlg))
-        # integrators whose output follows minus their IC input while in IC, per level
-        self.track = {}
-        for i, el in enumerate(model.integrators):
-            if el.p.get("track"):
-                self.track.setdefault(el.level, []).append((i, el.sig, el.p["ic_sig"],
-                                                            el.p["ic_sign"]))
-        self.track = {L: tuple(np.array(col) for col in zip(*rows))
-                      for L, rows in self.track.items()}
+            self.groups.append((lin, lin_idx, [cls(els, n, machine) for cls, els in nl.items()]))
+        self.all_groups = [g for _, _, gs in self.groups for g in gs]
         self.ic_active = np.zeros(len(model.integrators), dtype=bool)
         self.bits = None
         self.KT = None
         self.DT = np.ascontiguousarray(self.D.T)
         self.ST = np.ascontiguousarray(self.S.T)
 
-    def _group(self, key, els):
-        n = self.n_sig
-        g = {"idx": np.array([e.sig for e in els], dtype=int), "els": els}
-        clip_hi = [e.surf.get("hi", -1) for e in els]
-        g["hi"] = np.array(clip_hi, dtype=int)
-        g["lo"] = np.array([e.surf.get("lo", -1) for e in els], dtype=int)
-        g["clip"] = self.m.values.machine["clip"]
-        if key == "mul":
-            g["xi"] = np.array([e.ins[0][0] for e in els], dtype=int)
-            g["yi"] = np.array([e.ins[1][0] for e in els], dtype=int)
-            g["c"] = np.array([e.ins[0][1] * e.ins[1][1] / e.p.get("mul_k", 1.0) for e in els])
-        elif key in ("sqrt", "div"):
-            W = np.zeros((len(els), n))
-            for i, e in enumerate(els):
-                for s, gain in e.ins:
-                    W[i, s] += gain
-            g["W"] = W
-            g["WT"] = np.ascontiguousarray(W.T)
-            g["c"] = np.array([e.p.get("mul_k", 1.0) / e.p.get("fb_gain", 1.0) for e in els])
-            if key == "div":
-                g["vi"] = np.array([e.p["divisor"] for e in els], dtype=int)
-        elif key == "fn":
-            nb = max(len(e.p["points"]) for e in els)
-            X = np.full((len(els), nb), np.inf)
-            Y = np.zeros((len(els), nb))
-            for i, e in enumerate(els):
-                pts = e.p["points"]
-                X[i, :len(pts)] = [p[0] for p in pts]
-                Y[i, :len(pts)] = [p[1] for p in pts]
-                Y[i, len(pts):] = pts[-1][1]
-            g["xi"] = np.array([e.ins[0][0] for e in els], dtype=int)
-            g["gi"] = np.array([e.ins[0][1] for e in els])
-            g["x0"], g["y0"] = X[:, 0], Y[:, 0]
-            dx = np.diff(X, axis=1)
-            slope = np.where(np.isfinite(dx) & (dx > 0), np.diff(Y, axis=1) / np.where(dx > 0, dx, 1), 0.0)
-            g["lo_x"], g["hi_x"], g["slope"] = X[:, :-1], X[:, 1:], slope
-            # end segments extended: first slope below x0, last slope beyond the end
-            g["s_first"] = slope[:, 0]
-            nseg = np.array([len(e.p["points"]) - 1 for e in els])
-            g["s_last"] = slope[np.arange(len(els)), nseg - 1]
-            g["x_last"] = X[np.arange(len(els)), nseg]
-        return g
-
     # ---------------------------------------------------------------- regimes
     def set_bits(self, bits):
-        """Latch regime bits and rebuild the per-level linear maps."""
+        """Latch regime bits: rebuild the per-level linear maps from every linear
+        element's row, let the groups latch theirs, and ask each integrator whether it
+        integrates (opmask) and whether it is in IC (ic_active)."""
         bits = np.asarray(bits, dtype=bool)
         if self.bits is not None and np.array_equal(bits, self.bits):
             return
@@ -117,32 +65,21 @@ class Circuit:
             A = np.zeros((len(lin), len(lin)))
             C = np.zeros((len(lin), n))
             for i, el in enumerate(lin):
-                for s, c in ROWS[el.kind.keyword](el, bits):
+                for s, c in el.row(bits):
                     if s in pos:
                         A[i, pos[s]] += c
                     else:
                         C[i, s] += c
             Ks.append(np.ascontiguousarray(np.linalg.solve(np.eye(len(lin)) - A, C).T))
         self.KT = Ks
-        op = self.static_op.copy()
-        for i, el in enumerate(self.m.integrators):
-            for name in ("hold", "reset"):
-                if name in el.surf and (bool(bits[el.surf[name]]) != el.p[name + "_negate"]):
-                    op[i] = False
-            if "rd" in el.surf:
-                rd = bits[el.surf["rd"]]
-                if (bits[el.surf["hi"]] and rd) or (not bits[el.surf["lo"]] and not rd):
-                    op[i] = False
-        self.opmask = op.astype(float)
+        for g in self.all_groups:
+            g.set_bits(bits)
+        self.opmask = np.array([el.operating(bits) for el in self.m.integrators], dtype=float)
         self.ic_active = self.resetting()
 
     def resetting(self):
         """Integrators held in IC by logic or by their static mode (bool array)."""
-        out = self.ic_mode.copy()
-        for i, el in enumerate(self.m.integrators):
-            if "reset" in el.surf and (bool(self.bits[el.surf["reset"]]) != el.p["reset_negate"]):
-                out[i] = True
-        return out
+        return np.array([el.resetting(self.bits) for el in self.m.integrators], dtype=bool)
 
     # ------------------------------------------------------------- evaluation
     def signals(self, x):
@@ -153,7 +90,6 @@ class Circuit:
         """
         x = np.asarray(x, dtype=float)
         batched = x.ndim > 1
-        E = Ellipsis
         shape = x.shape[:-1] + (self.n_sig,)
         y = np.zeros(shape)
         aux = np.zeros(shape)
@@ -163,39 +99,11 @@ class Circuit:
         else:
             y[ONE] = 1.0
             y[self.int_sig] = x
-        for level, ((lin, lin_idx, nlg), KT) in enumerate(zip(self.groups, self.KT)):
+        for (lin, lin_idx, groups), KT in zip(self.groups, self.KT):
             if KT is not None:
-                y[(E, lin_idx) if batched else lin_idx] = y @ KT
-            for key, g in nlg:
-                take = (lambda i: y[..., i]) if batched else y.__getitem__
-                if key == "mul":
-                    raw = -g["c"] * take(g["xi"]) * take(g["yi"])
-                elif key == "sqrt":
-                    raw = -np.sqrt(np.maximum(g["c"] * (y @ g["WT"]), 0.0))
-                elif key == "div":
-                    with np.errstate(divide="ignore", invalid="ignore"):
-                        raw = g["c"] * (y @ g["WT"]) / take(g["vi"])
-                else:  # fn: straight segments, end segments extended
-                    xv = g["gi"] * take(g["xi"])
-                    with np.errstate(invalid="ignore"):
-                        seg = (np.clip(xv[..., None], g["lo_x"], g["hi_x"]) - g["lo_x"]) * g["slope"]
-                    seg = np.where(np.isfinite(seg), seg, 0.0)
-                    raw = (g["y0"] + seg.sum(axis=-1)
-                           + g["s_first"] * np.minimum(xv - g["x0"], 0.0)
-                           + g["s_last"] * np.maximum(xv - g["x_last"], 0.0))
-                key_idx = (E, g["idx"]) if batched else g["idx"]
-                aux[key_idx] = raw
-                if g["clip"] > 0:
-                    raw = np.where(self.bits[g["hi"]], g["clip"],
-                                   np.where(~self.bits[g["lo"]], -g["clip"], raw))
-                y[key_idx] = raw
-            if level in self.track:
-                ints, sig, ic, sign = self.track[level]
-                on = self.ic_active[ints]
-                if on.any():
-                    at = (E, sig) if batched else sig
-                    src = y[..., ic] if batched else y[ic]
-                    y[at] = np.where(on, -sign * src, y[at])
+                y[(Ellipsis, lin_idx) if batched else lin_idx] = y @ KT
+            for g in groups:
+                g.evaluate(y, aux, self, batched)
         return y, aux
 
     def deriv(self, x):
@@ -234,22 +142,12 @@ class Circuit:
         return self.signals(x)[0]
 
     def domain_margins(self, y, sqrt=True):
-        """[(element id, form, value, margin)] for every square-root and division form;
-        margin >= 0 is a fault: a square-root input below -DOMAIN_TOL, a divisor not
-        below zero (the sign for which the real circuit latches up)."""
-        out = []
-        for _, _, nlg in self.groups:
-            for key, g in nlg:
-                if key == "sqrt" and sqrt:
-                    dom = g["c"] * (y @ g["WT"])
-                    out += [(el.id, key, v, -v - DOMAIN_TOL) for el, v in zip(g["els"], dom)]
-                elif key == "div":
-                    out += [(el.id, key, v, v) for el, v in zip(g["els"], y[g["vi"]])]
-        return out
+        """[(element id, message, value, margin)] of every element with a domain (the
+        square-root and division forms); margin >= 0 is a fault. ``sqrt`` False leaves
+        out the square-root inputs (machine setting sqrt_negative = 1)."""
+        return [m for g in self.all_groups for m in g.domain_margins(y, sqrt)]
 
     def domain_faults(self, y, sqrt=True):
-        """The forms of domain_margins that are at fault: [(id, message)]."""
-        msg = {"sqrt": "square-root form with input {:.6g} MU (needs >= 0)",
-               "div": "division form with divisor {:.6g} MU (needs < 0)"}
-        return [(eid, msg[form].format(v)) for eid, form, v, margin
-                in self.domain_margins(y, sqrt) if margin >= 0]
+        """The elements of domain_margins that are at fault: [(id, message)]."""
+        return [(eid, msg.format(v)) for eid, msg, v, margin in self.domain_margins(y, sqrt)
+                if margin >= 0]

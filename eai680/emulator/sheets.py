@@ -7,7 +7,7 @@ its output goes, and flags. The value is the compiled model's (compile evaluates
 grouping and rounds it to pot_resolution: one home, so the sheet shows what a run
 uses). A patch that does not compile is refused with its errors, except for pots set
 outside 0..1: those are the row a person needs to see, so they are shown, flagged
-``impossible``, with the grouping's value (the run refuses it).
+``impossible``, with the setting the compiler refuses (the pot kind's ``setting``).
 
 The amplifier sheet needs the compiled model: static values at IC (circuit.Circuit) and,
 optionally, the expected maximum of each amplifier from a run.
@@ -20,11 +20,12 @@ import math
 import re
 from dataclasses import dataclass, field
 
+from ..blocks import KINDS
 from ..blocks.base import Conn, ExprField, Label, LogicRef
 from ..errors import PatchErrors, UsageError
-from ..expr import ExprError, parse_expr
+from ..expr import parse_expr
 from .circuit import Circuit
-from .compile import POT_POOR_ACCURACY, compile_patch
+from .compile import compile_patch
 from .files import read_bytes
 from .patchfile import Patch
 from .resolve import resolve
@@ -116,34 +117,24 @@ def consumers(patch: Patch) -> dict:
     return out
 
 
-def _grouping(decl, values):
-    """The unrounded value of a pot's grouping under the resolved values, or None."""
-    if decl.id in values.set_pots:
-        return values.set_pots[decl.id]
-    try:
-        return decl.fields["k"].expr.evaluate(values.params)
-    except ExprError:
-        return None
-
-
-def _pot_values(patch, case, overrides, values) -> tuple[dict, set]:
-    """({pot id: the setting a run uses}, ids of pots set outside 0..1).
+def _pot_values(patch, case, overrides, values) -> dict:
+    """{pot id: the setting a run uses}.
 
     Raises the patch's PatchErrors unless its only errors are pots outside 0..1; those
     pots are then held at their nearer end stop to compile the rest, and their value
-    is the grouping's."""
-    pots = [d for d in patch.elements if d.kind == "pot"]
+    is the one the compiler refused (the kind's ``setting``)."""
+    pots = [d for d in patch.elements if KINDS[d.kind].on_pot_sheet]
     try:
         model = compile_patch(patch, case, overrides)
-        return {d.id: model.elements[d.id].p["k"] for d in pots}, set()
+        return {d.id: model.elements[d.id].k for d in pots}
     except PatchErrors as exc:
         original = exc
     at_k = {(d.loc.line, d.field_cols["k"]): d for d in pots}
     bad = {}
     for err in original.errors:
         d = at_k.get((err.line, err.col))
-        k = _grouping(d, values) if d is not None else None
-        if k is None or 0.0 <= k <= 1.0:
+        k = KINDS[d.kind].setting(d, values)[0] if d is not None else None
+        if k is None or KINDS[d.kind].flag(k) != "impossible":
             raise original
         bad[d.id] = k
     stops = dict(overrides or {})
@@ -152,19 +143,20 @@ def _pot_values(patch, case, overrides, values) -> tuple[dict, set]:
         model = compile_patch(patch, case, stops)
     except PatchErrors:
         raise original from None
-    out = {d.id: model.elements[d.id].p["k"] for d in pots}
+    out = {d.id: model.elements[d.id].k for d in pots}
     out.update(bad)
-    return out, set(bad)
+    return out
 
 
 def pot_sheet(patch: Patch, case: str | None = None, overrides: dict | None = None):
     """(rows, Values): the pot assignment sheet of one case (see the module docstring)."""
     values, _ = resolve(patch, case, overrides)
-    settings, impossible = _pot_values(patch, case, overrides, values)
+    settings = _pot_values(patch, case, overrides, values)
     wires = consumers(patch)
     rows = []
     for d in patch.elements:
-        if d.kind != "pot":
+        kind = KINDS[d.kind]
+        if not kind.on_pot_sheet:
             continue
         k = settings[d.id]
         text = d.fields["k"].expr.text
@@ -176,10 +168,8 @@ def pot_sheet(patch: Patch, case: str | None = None, overrides: dict | None = No
         outputs = [f"{who}.{port}" + (" (feedback)" if port == "fb" else "")
                    for who, port, _ in feeds]
         flags = []
-        if d.id in impossible:
-            flags.append("impossible")
-        elif 0.0 < k < POT_POOR_ACCURACY:
-            flags.append("poor accuracy")
+        if kind.flag(k):
+            flags.append(kind.flag(k))
         if not feeds:
             flags.append("unused")
         if "inferred" in d.comment.lower():
@@ -220,8 +210,8 @@ def amplifier_sheet(model, peaks: dict | None = None):
         out = lab.text if isinstance(lab, Label) else ""
         peak = peaks.get(el.id) if peaks is not None else None
         static_in = None
-        if el.kind.keyword == "int":
-            static_in = float(rawdot[el.p["state"]])
+        if el.state is not None:
+            static_in = float(rawdot[el.state])
         flags = []
         if peak is not None and peak > thr:
             flags.append(f"overload (> {thr:g} MU)")

@@ -131,7 +131,6 @@ def _locate(fun, bit_old, h=None):
 GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0  # golden-section search for a peak inside a step
 PEAK_ITERATIONS = 40   # brackets the peak's time to 0.618**40 ~ 4e-9 of the step
 MAX_STEP_SAMPLES = 10  # default largest step: this many sample intervals (machine max_step = 0)
-MAX_ROWS = 5_000_000   # trace rows a run may hold (until / sample); more is refused at compile
 
 
 def _mismatch(bits, g):
@@ -310,11 +309,7 @@ class _Stepper:
             if newly.any():
                 ye = circ.deriv(self.x)[1]
                 for i in np.flatnonzero(newly):
-                    el = model.integrators[i]
-                    if el.p.get("ic_sig") is not None:
-                        self.x[i] = -el.p["ic_sign"] * ye[el.p["ic_sig"]]
-                    else:
-                        self.x[i] = -el.p.get("ic_const", 0.0)
+                    self.x[i] = model.integrators[i].ic_output(ye)
         raise RunFault(model.surfaces[int(np.argmax(flip))].owner, self.T, self.T / self.ts,
                        "switching chatters: the surfaces keep flipping at one instant")
 

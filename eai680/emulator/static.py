@@ -32,10 +32,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..blocks import KINDS
 from ..errors import Diagnostic, PatchErrors, UsageError
-from ..blocks.stamps import ONE, ROWS
-from .circuit import Circuit
 from ..expr import ExprError, parse_expr
+from .circuit import Circuit
 
 #: Default tolerance, MU of the variable's full scale. The static check is exact
 #: arithmetic (the same numbers through two routes, rounding only near 1e-15), so any
@@ -128,11 +128,11 @@ def initial_state(model, ic: dict | None = None) -> tuple[np.ndarray, set]:
     for name, value in (ic or {}).items():
         el = model.elements.get(name)
         if el is not None:
-            if el.kind.keyword != "int":
+            if el.state is None:
                 raise UsageError(f"--ic {name}: {name} is a {el.kind.keyword}, not an "
                                  "integrator (only integrators are held at test values)")
-            x[el.p["state"]] = value
-            named.add(el.p["state"])
+            x[el.state] = value
+            named.add(el.state)
             continue
         el = _integrator_by_label(model, name)
         if el is None:
@@ -143,8 +143,8 @@ def initial_state(model, ic: dict | None = None) -> tuple[np.ndarray, set]:
             raise UsageError(f"--ic {name}: {why}")
         if el.label_scale == 0:
             raise UsageError(f"--ic {name}: the scale of {el.id}'s label {el.label.text} is 0")
-        x[el.p["state"]] = value / (el.label.sign * el.label_scale)
-        named.add(el.p["state"])
+        x[el.state] = value / (el.label.sign * el.label_scale)
+        named.add(el.state)
     return x, named
 
 
@@ -206,16 +206,14 @@ def untested(model, circ, y) -> list:
     for el in model.elements.values():
         if el.sig is not None and abs(y[el.sig]) <= ZERO_MU:
             zero.add(el.sig)
-            held = "held" if el.kind.keyword == "int" else "is"
+            held = "held" if el.is_state else "is"
             notes.append(f"{el.id} {held} at 0: terms through it are not tested")
     for el in model.elements.values():
-        row = ROWS.get(el.kind.keyword)
-        if row is None or not el.linear:
-            continue
-        wired = [s for s, _ in el.ins] + ([el.p["alt"]] if el.p.get("alt") is not None else [])
-        used = {s for s, _ in row(el, circ.bits)}
-        for s in wired:
-            if s != ONE and s not in used and s not in zero:
+        if not el.ordered or el.group is not None:
+            continue    # only elements computed by a linear row pass or block an input
+        used = {s for s, _ in el.row(circ.bits)}
+        for s in el.deps():
+            if s not in used and s not in zero:
                 notes.append(f"{el.id}: its input from {model.signals[s]} is not passed at "
                              "these values (switch position, limit or dead zone): not tested")
     return notes
@@ -258,7 +256,7 @@ def equation_diagnostics(patch, equations: list | None = None) -> list:
         lab = d.fields.get("label")
         if lab is not None and lab.name:
             labels.add(lab.name)
-            if d.kind == "int":
+            if KINDS[d.kind].is_state:
                 int_labels.add(lab.name)
     known = labels | {a.name for a in patch.parameters} | {"t"}
     out = []
@@ -323,10 +321,10 @@ def static_check(model, ic: dict | None = None, tol: float = DEFAULT_TOL,
                 r.note = (f"the label says this output is {lab.name}, but it does not read as "
                           f"{lab.name} of {sig_owner[sig]}: a wiring error, or a label that "
                           "is not linear in its variable")
-        if el.kind.keyword == "int":
-            rd = float(rawdot[el.p["state"]])
+        if el.state is not None:
+            rd = float(rawdot[el.state])
             name = f"d({lab.name})/dt" if f is not None else ""
-            ri = Row(el.id, "int", "in", name, rd, None if f is None else f * Bs * rd)
+            ri = Row(el.id, el.kind.keyword, "in", name, rd, None if f is None else f * Bs * rd)
             rows.append(ri)
             in_row[el.id] = ri
 

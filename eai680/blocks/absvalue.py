@@ -1,0 +1,31 @@
+"""Absolute value (diode circuit round an amplifier): out = |in|.
+
+The sign of the input is a switching surface; with it latched the output is +-in.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .base import FieldSpec
+from .kind import Element
+from .pot import LABEL
+
+
+@dataclass(eq=False)
+class AbsValue(Element):
+    keyword, prefix, amplifier = "abs", "A", True
+    syntax = "A### abs in=SRC [label=[...]]"
+    doc = "Absolute value (diode circuit round an amplifier): out = |in|."
+    fields = (FieldSpec("in", "src", True), LABEL)
+
+    def connect(self, ctx):
+        s, sign = ctx.source(self, self.decl.fields["in"])
+        if s is not None:
+            self.ins.append((s, sign))
+
+    def row(self, bits):
+        s, g = self.ins[0]
+        return [(s, g if bits[self.surf["sign"]] else -g)]
+
+    def surfaces(self, ctx):
+        return [("sign", [self.ins[0]], 0.0, 0.0)] if self.ins else []

@@ -1,0 +1,125 @@
+"""High-gain amplifier: the feedback element is driven so the summing junction is zero.
+
+Three forms, chosen by what is in the feedback path (``form``):
+
+* a pot of its own output: out = -S / (g_fb k), linear, as a pot-feedback summer;
+* a multiplier of (out, out): square root, out = -sqrt(S k_m / g_fb), needs S >= 0;
+* a multiplier of (out, v): division, out = S k_m / (g_fb v), needs v < 0;
+
+with S = sum g_i x_i and k_m the multiplier's own feedback-pot setting (1 without). A
+sign fault of the square-root input or the divisor is where the real circuit latches
+up: it is reported at IC by the compiler and located during a run by the stepper
+(``Group.domain_margins``).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .base import FieldSpec
+from .kind import ONE, Group
+from .multiplier import Multiplier
+from .pot import LABEL, Pot
+from .summer import Summer
+
+DOMAIN_TOL = 1e-9  # MU: a square-root input this far below 0 is a real sign fault, not rounding
+
+
+class _Forms(Group):
+    """Square-root and division forms: S = W @ y, scaled by c = k_m / g_fb."""
+
+    def __init__(self, els, n_sig, machine):
+        super().__init__(els, n_sig, machine)
+        W = np.zeros((len(els), n_sig))
+        for i, e in enumerate(els):
+            for s, gain in e.ins:
+                W[i, s] += gain
+        self.WT = np.ascontiguousarray(W.T)
+        self.c = np.array([e.mul_k / e.fb_gain for e in els])
+
+
+class SqrtGroup(_Forms):
+    FAULT = "square-root form with input {:.6g} MU (needs >= 0)"
+
+    def raw(self, y, take):
+        return -np.sqrt(np.maximum(self.c * (y @ self.WT), 0.0))
+
+    def domain_margins(self, y, sqrt=True):
+        if not sqrt:
+            return []
+        dom = self.c * (y @ self.WT)
+        return [(el.id, self.FAULT, v, -v - DOMAIN_TOL) for el, v in zip(self.els, dom)]
+
+
+class DivGroup(_Forms):
+    FAULT = "division form with divisor {:.6g} MU (needs < 0)"
+
+    def __init__(self, els, n_sig, machine):
+        super().__init__(els, n_sig, machine)
+        self.vi = np.array([e.divisor for e in els], dtype=int)
+
+    def raw(self, y, take):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return self.c * (y @ self.WT) / take(self.vi)
+
+    def domain_margins(self, y, sqrt=True):
+        return [(el.id, self.FAULT, v, v) for el, v in zip(self.els, y[self.vi])]
+
+
+@dataclass(eq=False)
+class HighGain(Summer):
+    keyword, prefix, amplifier = "hg", "A", True
+    syntax = "A### hg in=SRC[:GAIN], ... fb=P###|M##[:GAIN] [label=[...]]"
+    doc = ("High-gain amplifier: the feedback element fb is driven so that the summing "
+           "junction sums to zero. fb=pot: out = -S/k. fb=multiplier of (out, out): square "
+           "root, out = -sqrt(S) (needs S >= 0). fb=multiplier of (out, v): division, "
+           "out = S/v (needs v < 0).")
+    fields = (FieldSpec("in", "srclist", True, "inputs with gains 1 or 10"),
+              FieldSpec("fb", "ref", True, "feedback element: a pot or a multiplier"),
+              LABEL)
+
+    linear: bool = False        # until a pot feedback makes it the linear form
+    form: str = ""              # pot | sqrt | div
+    mul_k: float = 1.0          # the feedback multiplier's own feedback-pot setting
+    divisor: int | None = None  # signal of the divisor v (division form)
+
+    def numbers(self, ctx):
+        clip = ctx.machine["clip"]
+        if clip > 0:
+            self.hi, self.lo = clip, -clip
+
+    def feedback(self, ctx):
+        if self.fb is None:
+            return
+        fbel, col = ctx.element(self.fb), self.decl.field_cols["fb"]
+        if isinstance(fbel, Pot):
+            k = fbel.feedback_setting(ctx, self)
+            if k is not None:
+                self.fb_k, self.form, self.linear = k, "pot", True
+            return
+        if not isinstance(fbel, Multiplier):
+            self.err(ctx, col, f"{self.id} fb: expected a pot or a multiplier, found "
+                               f"{fbel.id} ({fbel.keyword})")
+            return
+        srcs = [s for s, _ in fbel.ins]
+        self.mul_k = fbel.fb_k
+        if len(srcs) == 2 and srcs[0] == self.sig and srcs[1] == self.sig:
+            self.form = "sqrt"
+        elif len(srcs) == 2 and self.sig in srcs:
+            self.form = "div"
+            self.divisor = srcs[1] if srcs[0] == self.sig else srcs[0]
+        else:
+            self.err(ctx, col, f"{self.id} fb: multiplier {fbel.id} must take {self.id} on x "
+                               f"and y (square root) or on one input (division)")
+
+    def deps(self):
+        deps = super().deps()
+        return deps + [self.divisor] if self.form == "div" and self.divisor != ONE else deps
+
+    @property
+    def group(self):
+        return {"sqrt": SqrtGroup, "div": DivGroup}.get(self.form)
+
+    def surfaces(self, ctx):
+        return super().surfaces(ctx) if self.linear else self.clip_surfaces(ctx)

@@ -1,0 +1,176 @@
+"""What an element kind answers: the interface the compiler, circuit and stepper ask.
+
+A kind is one class, a subclass of Element. Its class attributes declare the patch
+syntax (keyword, id prefix, syntax line, FieldSpecs: base.py parses them); an
+instance is one compiled element, a typed record of the numbers the kind needs. The
+stages ask the instance, in this order:
+
+1. ``connect(ctx)``   resolve its wires through the compiler (``ctx``, below);
+2. ``numbers(ctx)``   evaluate and check its numbers (settings, levels, widths);
+3. ``feedback(ctx)``  resolve the element in its feedback path, if it has one;
+4. ``deps()``, ``ordered``, ``late``: its place in the evaluation order;
+5. ``surfaces(ctx)``  its switching surfaces (name, row, offset clear, offset set);
+6. at run time: ``row(bits)`` if it is linear once its regime bits are latched, else
+   its ``group`` (a Group subclass) evaluates every element of the kind in a level as
+   one numpy operation; state kinds (``is_state``) add ``d_row()``, ``operating(bits)``,
+   ``resetting(bits)`` and ``ic_output(y)``.
+
+A row is a list of (signal index, coefficient): out = sum coeff * signal, signal 0 being
+the +1 MU reference. A surface row is over the extended vector [signals, raw nonlinear
+outputs, raw integrator inputs] (see compile.CompiledModel); its latched bit is "g > 0"
+with g = row . ext + (offset while clear | offset while set).
+
+The compiler context ``ctx`` offers: ``err(line, col, msg, sev)``, ``ev(decl, name,
+default)`` (evaluate a field, reporting errors), ``source(el, conn, what)`` ->
+(signal, sign) or (None, 0), ``summing_inputs(el)`` (an input list with the machine's
+gains), ``feedback_ref(el)``, ``logic(el, name)`` -> LogicIn or None, ``element(id)``,
+``consumers(id)`` -> [(declaration, FieldSpec)] of the wires from an element,
+``values``, ``machine``, ``n_sig`` and ``case_tag``. Kinds import nothing above blocks/.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import ClassVar
+
+import numpy as np
+
+from .base import Label
+
+ONE = 0  # signal index of the +1 MU reference
+
+
+@dataclass(eq=False)
+class LogicIn:
+    """A logic input (ctl=, hold=, reset=): a comparator's bit, optionally negated."""
+
+    cmp: object          # the comparator Element
+    negate: bool
+
+    def on(self, bits) -> bool:
+        return bool(bits[self.cmp.surf["logic"]]) != self.negate
+
+
+@dataclass(eq=False)
+class Element:
+    """One compiled element; subclasses are the kinds (see the module docstring)."""
+
+    keyword: ClassVar[str] = ""
+    prefix: ClassVar[str] = ""
+    syntax: ClassVar[str] = ""
+    doc: ClassVar[str] = ""
+    fields: ClassVar[tuple] = ()
+    analog_output: ClassVar[bool] = True   # False for comparators: their output is logic
+    logic_output: ClassVar[bool] = False   # drives ctl=, hold=, reset= (its "logic" surface)
+    amplifier: ClassVar[bool] = False      # an amplifier output: checked for overload
+    on_pot_sheet: ClassVar[bool] = False   # a row of the pot assignment sheet
+    is_state: ClassVar[bool] = False       # holds integrator state (an input row in static)
+
+    id: str
+    decl: object                       # the parsed ElementDecl
+    sig: int | None                    # its output's signal index (None: no analog output)
+    ins: list = field(default_factory=list)    # [(signal, gain)] of its analog inputs
+    surf: dict = field(default_factory=dict)   # surface name -> index in model.surfaces
+    level: int = 0                     # evaluation level
+    label: Label | None = None
+    label_scale: float | None = None   # the label's scale, evaluated
+    linear: bool = True                # linear in its inputs once its bits are latched
+    state: int | None = None           # index in the state vector (state kinds)
+
+    @classmethod
+    def spec(cls, name):
+        for f in cls.fields:
+            if f.name == name:
+                return f
+        return None
+
+    @property
+    def kind(self):
+        return type(self)
+
+    # --------------------------------------------------------------- compile
+    def err(self, ctx, col, msg, sev="error"):
+        ctx.err(self.decl.loc.line, col, msg, sev)
+
+    def connect(self, ctx):
+        """Resolve the wires into self.ins (and the kind's other ports)."""
+
+    def numbers(self, ctx):
+        """Evaluate and check the kind's numbers."""
+
+    def feedback(self, ctx):
+        """Resolve the element in the feedback path (kinds with fb=)."""
+
+    def deps(self):
+        """Signals its output depends on algebraically, at the same instant."""
+        return [s for s, _ in self.ins if s != ONE]
+
+    @property
+    def ordered(self) -> bool:
+        """Placed in the evaluation order (an analog output computed from others)."""
+        return self.analog_output
+
+    @property
+    def late(self) -> bool:
+        """Its output is set after its level's linear map: its readers sit a level later."""
+        return not self.linear
+
+    @property
+    def group(self):
+        """The Group class evaluating it (nonlinear kinds), or None for a linear row."""
+        return None
+
+    def surfaces(self, ctx):
+        """[(name, row, offset while clear, offset while set)]."""
+        return []
+
+    def clip_surfaces(self, ctx):
+        """Saturation of a nonlinear output at the machine's clip level (on its raw value)."""
+        clip = ctx.machine["clip"]
+        if clip <= 0:
+            return []
+        row = [(ctx.n_sig + self.sig, 1.0)]
+        return [("hi", row, -clip, -clip), ("lo", row, clip, clip)]
+
+    # ------------------------------------------------------------------- run
+    def row(self, bits):
+        """Its output as a row over the signals, given the latched regime bits."""
+        raise NotImplementedError(f"{self.keyword} is not linear")
+
+
+class Group:
+    """Every element of one nonlinear kind in one level, evaluated as one numpy operation.
+
+    ``raw(y, take)`` is the unlimited output of all of them at signals y (``take(idx)``
+    picks signals, with or without a leading batch axis); with the machine's clip on,
+    the output is held at +-clip while the element's hi/lo surface bits say so.
+    """
+
+    FAULT = ""   # message of a domain fault ("... {:.6g} ..."), for kinds with a domain
+
+    def __init__(self, els, n_sig, machine):
+        self.els = els
+        self.idx = np.array([e.sig for e in els], dtype=int)
+        self.clip = machine["clip"]
+        self.hi = np.array([e.surf.get("hi", -1) for e in els], dtype=int)
+        self.lo = np.array([e.surf.get("lo", -1) for e in els], dtype=int)
+
+    def set_bits(self, bits):
+        """Latch regime bits (kinds whose evaluation depends on them)."""
+
+    def raw(self, y, take):
+        raise NotImplementedError
+
+    def evaluate(self, y, aux, circ, batched):
+        """Write the outputs into y and the raw (unclipped) outputs into aux."""
+        take = (lambda i: y[..., i]) if batched else y.__getitem__
+        raw = self.raw(y, take)
+        at = (Ellipsis, self.idx) if batched else self.idx
+        aux[at] = raw
+        if self.clip > 0:
+            bits = circ.bits
+            raw = np.where(bits[self.hi], self.clip, np.where(~bits[self.lo], -self.clip, raw))
+        y[at] = raw
+
+    def domain_margins(self, y, sqrt=True):
+        """[(element id, FAULT, value, margin)]; margin >= 0 is a fault."""
+        return []

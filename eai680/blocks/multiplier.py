@@ -1,0 +1,63 @@
+"""Quarter-square multiplier: out = MULTIPLIER_SIGN * x * y / k_fb (MU)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .base import MULTIPLIER_SIGN, FieldSpec
+from .kind import Element, Group
+from .pot import LABEL, Pot
+
+
+class MultiplierGroup(Group):
+    def __init__(self, els, n_sig, machine):
+        super().__init__(els, n_sig, machine)
+        self.xi = np.array([e.ins[0][0] for e in els], dtype=int)
+        self.yi = np.array([e.ins[1][0] for e in els], dtype=int)
+        self.c = np.array([MULTIPLIER_SIGN * (e.ins[0][1] * e.ins[1][1] / e.fb_k) for e in els])
+
+    def raw(self, y, take):
+        return self.c * take(self.xi) * take(self.yi)
+
+
+@dataclass(eq=False)
+class Multiplier(Element):
+    keyword, prefix, amplifier = "mul", "M", True
+    syntax = "M## mul x=SRC y=SRC [fb=P###] [label=[...]]"
+    doc = "Quarter-square multiplier: out = -x*y (MU); a feedback pot divides by its setting."
+    fields = (FieldSpec("x", "src", True), FieldSpec("y", "src", True),
+              FieldSpec("fb", "ref", False, "a pot in the output amplifier's feedback"),
+              LABEL)
+
+    linear: bool = False
+    fb: str | None = None
+    fb_gain: float = 1.0
+    fb_k: float = 1.0           # setting of the feedback pot (divides the product)
+
+    def connect(self, ctx):
+        for name in ("x", "y"):
+            s, sign = ctx.source(self, self.decl.fields[name], name)
+            if s is not None:
+                self.ins.append((s, sign))
+        self.fb, self.fb_gain = ctx.feedback_ref(self)
+
+    def feedback(self, ctx):
+        if self.fb is None:
+            return
+        fbel = ctx.element(self.fb)
+        if isinstance(fbel, Pot):
+            k = fbel.feedback_setting(ctx, self)
+            if k is not None:
+                self.fb_k = k
+            return
+        self.err(ctx, self.decl.field_cols["fb"], f"{self.id} fb: a {self.keyword} takes a pot "
+                 f"in its feedback path, found {fbel.id} ({fbel.keyword}); use an hg amplifier "
+                 "for other forms")
+
+    @property
+    def group(self):
+        return MultiplierGroup
+
+    def surfaces(self, ctx):
+        return self.clip_surfaces(ctx)
