@@ -6,9 +6,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .base import FieldSpec
+from .base import LABEL, FieldSpec
 from .kind import Element
-from .pot import LABEL
 
 
 @dataclass(eq=False)
@@ -19,9 +18,7 @@ class AbsValue(Element):
     fields = (FieldSpec("in", "src", True), LABEL)
 
     def connect(self, ctx):
-        s, sign = ctx.source(self, self.decl.fields["in"])
-        if s is not None:
-            self.ins.append((s, sign))
+        self.wire(ctx, "in")
 
     def row(self, bits):
         s, g = self.ins[0]

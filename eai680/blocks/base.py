@@ -90,6 +90,10 @@ class FieldSpec:
     choices: tuple = ()
 
 
+#: The label field every kind with an analog output takes.
+LABEL = FieldSpec("label", "label", doc="computer variable, e.g. [-Ydot_c/10]")
+
+
 @dataclass
 class FieldParseError(Exception):
     message: str

@@ -24,9 +24,7 @@ class Comparator(Element):
     def connect(self, ctx):
         for name in ("a", "b"):
             if name in self.decl.fields:
-                s, sign = ctx.source(self, self.decl.fields[name], name)
-                if s is not None:
-                    self.ins.append((s, sign))
+                self.wire(ctx, name, name)
 
     def numbers(self, ctx):
         d = self.decl

@@ -6,9 +6,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .base import FieldSpec
+from .base import LABEL, FieldSpec
 from .kind import ONE, Element
-from .pot import LABEL
 
 
 @dataclass(eq=False)
@@ -21,9 +20,7 @@ class DeadZone(Element):
     width: float = 0.0
 
     def connect(self, ctx):
-        s, sign = ctx.source(self, self.decl.fields["in"])
-        if s is not None:
-            self.ins.append((s, sign))
+        self.wire(ctx, "in")
 
     def numbers(self, ctx):
         self.width = ctx.ev(self.decl, "width", 0.0)

@@ -12,9 +12,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..expr import ExprError
-from .base import FieldSpec
+from .base import LABEL, FieldSpec
 from .kind import Element, Group
-from .pot import LABEL
 
 MAX_SEGMENTS = 10   # the diode function generator's segments (11 breakpoints)
 
@@ -62,9 +61,7 @@ class FunctionGen(Element):
     points: list = field(default_factory=list)    # [(x, y)] in MU, x increasing
 
     def connect(self, ctx):
-        s, sign = ctx.source(self, self.decl.fields["in"])
-        if s is not None:
-            self.ins.append((s, sign))
+        self.wire(ctx, "in")
 
     def numbers(self, ctx):
         d = self.decl

@@ -17,10 +17,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .base import FieldSpec
+from .base import LABEL, FieldSpec
 from .kind import ONE, Group
 from .multiplier import Multiplier
-from .pot import LABEL, Pot
+from .pot import Pot
 from .summer import Summer
 
 DOMAIN_TOL = 1e-9  # MU: a square-root input this far below 0 is a real sign fault, not rounding

@@ -15,9 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .base import IC_SIGN, INVERTING, Conn, ExprField, FieldSpec
+from .base import LABEL, IC_SIGN, INVERTING, Conn, ExprField, FieldSpec
 from .kind import ONE, Element, Group
-from .pot import LABEL
 
 
 class TrackGroup(Group):

@@ -94,6 +94,12 @@ class Element:
     def connect(self, ctx):
         """Resolve the wires into self.ins (and the kind's other ports)."""
 
+    def wire(self, ctx, name, what="input"):
+        """Append the source of single-source field ``name`` to self.ins (if it resolves)."""
+        s, sign = ctx.source(self, self.decl.fields[name], what)
+        if s is not None:
+            self.ins.append((s, sign))
+
     def numbers(self, ctx):
         """Evaluate and check the kind's numbers."""
 

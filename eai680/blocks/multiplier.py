@@ -5,9 +5,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .base import MULTIPLIER_SIGN, FieldSpec
+from .base import LABEL, MULTIPLIER_SIGN, FieldSpec
 from .kind import Element, Group
-from .pot import LABEL, Pot
+from .pot import pot_feedback
 
 
 class MultiplierGroup(Group):
@@ -36,24 +36,14 @@ class Multiplier(Element):
     fb_k: float = 1.0           # setting of the feedback pot (divides the product)
 
     def connect(self, ctx):
-        for name in ("x", "y"):
-            s, sign = ctx.source(self, self.decl.fields[name], name)
-            if s is not None:
-                self.ins.append((s, sign))
+        self.wire(ctx, "x", "x")
+        self.wire(ctx, "y", "y")
         self.fb, self.fb_gain = ctx.feedback_ref(self)
 
     def feedback(self, ctx):
-        if self.fb is None:
-            return
-        fbel = ctx.element(self.fb)
-        if isinstance(fbel, Pot):
-            k = fbel.feedback_setting(ctx, self)
-            if k is not None:
-                self.fb_k = k
-            return
-        self.err(ctx, self.decl.field_cols["fb"], f"{self.id} fb: a {self.keyword} takes a pot "
-                 f"in its feedback path, found {fbel.id} ({fbel.keyword}); use an hg amplifier "
-                 "for other forms")
+        k = pot_feedback(ctx, self)
+        if k is not None:
+            self.fb_k = k
 
     @property
     def group(self):

@@ -9,10 +9,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from ..expr import ExprError
-from .base import FieldSpec
+from .base import LABEL, FieldSpec
 from .kind import Element
 
-LABEL = FieldSpec("label", "label", doc="computer variable, e.g. [-Ydot_c/10]")
 #: Below this a pot setting loses relative accuracy (a warning, a flag on the sheet).
 POT_POOR_ACCURACY = 0.01
 #: Settings are rounded to pot_resolution only below this (k / 1e-9 stays finite); a
@@ -59,9 +58,7 @@ class Pot(Element):
         return "poor accuracy" if 0.0 < k < POT_POOR_ACCURACY else ""
 
     def connect(self, ctx):
-        s, sign = ctx.source(self, self.decl.fields["in"])
-        if s is not None:
-            self.ins.append((s, sign))
+        self.wire(ctx, "in")
 
     def numbers(self, ctx):
         d, values = self.decl, ctx.values
@@ -105,3 +102,17 @@ class Pot(Element):
                      f"to {self.k:g}: the amplifier would divide by zero{ctx.case_tag}")
             return None
         return self.k
+
+
+def pot_feedback(ctx, amp):
+    """The setting of the pot in ``amp``'s feedback path (amp.fb), for kinds that take
+    only a pot there; None when there is none or it is reported."""
+    if amp.fb is None:
+        return None
+    fbel = ctx.element(amp.fb)
+    if isinstance(fbel, Pot):
+        return fbel.feedback_setting(ctx, amp)
+    amp.err(ctx, amp.decl.field_cols["fb"], f"{amp.id} fb: a {amp.keyword} takes a pot in its "
+            f"feedback path, found {fbel.id} ({fbel.keyword}); use an hg amplifier for other "
+            "forms")
+    return None

@@ -8,9 +8,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .base import INVERTING, FieldSpec
+from .base import LABEL, INVERTING, FieldSpec
 from .kind import ONE, Element
-from .pot import LABEL, Pot
+from .pot import pot_feedback
 
 
 @dataclass(eq=False)
@@ -46,17 +46,9 @@ class Summer(Element):
             self.err(ctx, self.decl.loc.col, f"{self.id}: limiter min {lo:g} above max {hi:g}")
 
     def feedback(self, ctx):
-        if self.fb is None:
-            return
-        fbel = ctx.element(self.fb)
-        if isinstance(fbel, Pot):
-            k = fbel.feedback_setting(ctx, self)
-            if k is not None:
-                self.fb_k = k
-            return
-        self.err(ctx, self.decl.field_cols["fb"], f"{self.id} fb: a {self.keyword} takes a pot "
-                 f"in its feedback path, found {fbel.id} ({fbel.keyword}); use an hg amplifier "
-                 "for other forms")
+        k = pot_feedback(ctx, self)
+        if k is not None:
+            self.fb_k = k
 
     def raw_row(self):
         """The unlimited output: INVERTING * (sum g_i x_i) / (g_fb k_fb)."""

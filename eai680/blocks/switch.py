@@ -3,9 +3,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .base import FieldSpec
+from .base import LABEL, FieldSpec
 from .kind import ONE, Element
-from .pot import LABEL
 
 
 @dataclass(eq=False)
@@ -22,9 +21,7 @@ class Switch(Element):
 
     def connect(self, ctx):
         f = self.decl.fields
-        s, sign = ctx.source(self, f["in"])
-        if s is not None:
-            self.ins.append((s, sign))
+        self.wire(ctx, "in")
         if "alt" in f:
             s2, sign2 = ctx.source(self, f["alt"], "alt")
             if s2 is not None:

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..blocks import KINDS
-from ..blocks.base import REFERENCES, Conn, Label
+from ..blocks.base import REFERENCES, Conn
 from ..blocks.kind import ONE, LogicIn
 from ..errors import Diagnostic, PatchErrors
 from ..expr import ExprError
