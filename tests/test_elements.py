@@ -213,6 +213,42 @@ def test_integrator_rate_must_be_positive(diagnostics_of):
         (2, 21, "A001: rate must be > 0")]
 
 
+# input -1 until T = 0.75, then +1: with rate 2, the integrator ramps at +2 MU/s, then -2
+TURN = (RAMP + "P001 pot in=-1 k=0.75\nC01 cmp a=A090 b=P001\n"
+        "S01 switch in=-1 alt=+1 ctl=!C01\n")
+
+
+def test_integrator_limiter_holds_the_level_and_leaves_when_the_input_turns(run_text):
+    """Exact: 2T up to max 0.5 (T = 0.25), held to T = 0.75, down at 2 MU/s to min -0.3
+    (T = 1.15), held. An integrator followed by a limiter (A002, A003) winds up to 1.5
+    and comes back to the level only at T = 1.25."""
+    r = run_text(patch(TURN + "A001 int in=S01 rate=2 max=0.5 min=-0.3\n"
+                              "A002 int in=S01 rate=2\nA003 sum in=A002 max=0.5 min=-0.3\n",
+                       until=1.5, sample=0.05))
+    T = r.T
+    exact = np.where(T < 0.25, 2 * T, np.where(T < 0.75, 0.5, np.maximum(0.5 - 2 * (T - 0.75),
+                                                                           -0.3)))
+    assert_allclose(r.mu("A001"), exact, rtol=0, atol=1e-12)
+    windup = np.where(T < 0.75, 2 * T, 1.5 - 2 * (T - 0.75))
+    assert_allclose(r.mu("A003"), np.clip(-windup, -0.3, 0.5), rtol=0, atol=1e-12)
+    got = [(name, bit, t) for t, el, name, bit in r.events if el == "A001"]
+    assert [(name, bit) for name, bit, _ in got] == [("hi", True), ("rd", False),
+                                                     ("hi", False), ("lo", False)]
+    assert_allclose([t for _, _, t in got], [0.25, 0.75, 0.75, 1.15], rtol=0, atol=1e-12)
+    assert "A001" not in [o.element for o in r.overloads]
+    assert "A002" in [o.element for o in r.overloads]      # the wound-up integrator
+
+
+def test_integrator_limiter_within_the_clip_and_its_errors(run_text, diagnostics_of):
+    r = run_text(patch(TURN + "A001 int in=S01 rate=2 max=1.5\n", sample=0.05,
+                       machine="clip = 1.1"))
+    assert r.mu("A001").max() == pytest.approx(1.1, abs=1e-12)   # the tighter level holds
+    assert diagnostics_of("[elements]\nA001 int in=+1 max=0.2 min=0.5\n") == [
+        (2, 1, "A001: limiter min 0.5 above max 0.2")]
+    assert diagnostics_of("[elements]\nA001 int in=+1 ic=-0.8 max=0.5\n") == [
+        (2, 19, "A001: IC output 0.8 MU is outside its limiter levels (- .. 0.5)")]
+
+
 HOLD_RESET = RAMP + """\
 P001 pot in=-1 k=0.33
 C01 cmp a=A090 b=P001

@@ -4,9 +4,10 @@ OP: d(out)/dT = INVERTING * rate * sum g_i x_i; IC: out = IC_SIGN * ic (also whi
 changes: a "tracking" integrator is placed in the evaluation order after its IC input);
 HOLD: frozen. hold=/reset= switch to HOLD / IC while a comparator's logic is true.
 
-With the machine's clip on, the output stops at +-clip: surfaces hi/lo on the output
-and rd on the raw input (which way it pushes) latch whether it is integrating, so it
-stops at the level and leaves it the moment its input turns back.
+A feedback limiter (max=/min=, and the machine's clip) stops the output at its levels:
+surfaces hi/lo on the output and rd on the raw input (which way it pushes) latch
+whether it is integrating, so it holds the level and leaves it the moment its input
+turns back (an integrator followed by a limiter would wind up beyond it instead).
 """
 from __future__ import annotations
 
@@ -41,15 +42,18 @@ class TrackGroup(Group):
 class Integrator(Element):
     keyword, prefix, amplifier, is_state = "int", "A", True, True
     syntax = ("A### int in=SRC[:GAIN], ... [ic=SRC|VALUE] [mode=OP|IC|HOLD] [hold=C##] "
-              "[reset=C##] [rate=1|10|...] [label=[...]]")
+              "[reset=C##] [rate=1|10|...] [max=LEVEL] [min=LEVEL] [label=[...]]")
     doc = ("Inverting integrator in computer time: d(out)/dT = -rate * sum g_i x_i in OP; "
-           "out = -ic in IC; frozen in HOLD. hold=/reset= switch it by comparator logic.")
+           "out = -ic in IC; frozen in HOLD. hold=/reset= switch it by comparator logic; "
+           "max=/min= are feedback-limiter levels in MU.")
     fields = (FieldSpec("in", "srclist", False, "inputs with gains 1 or 10"),
               FieldSpec("ic", "icin", False, "IC input (a source or a value in MU): out(0) = -ic"),
               FieldSpec("mode", "choice", False, "static mode", ("OP", "IC", "HOLD")),
               FieldSpec("hold", "logic", False, "HOLD while this logic is true"),
               FieldSpec("reset", "logic", False, "IC while this logic is true"),
               FieldSpec("rate", "expr", False, "time-scale (capacitor) selection"),
+              FieldSpec("max", "expr", False, "upper feedback-limiter level, MU"),
+              FieldSpec("min", "expr", False, "lower feedback-limiter level, MU"),
               LABEL)
 
     rate: float = 1.0
@@ -60,7 +64,8 @@ class Integrator(Element):
     hold: object = None           # LogicIn
     reset: object = None          # LogicIn
     hi: float | None = None       # output levels where integration stops, MU
-    lo: float | None = None
+    lo: float | None = None       # (the limiter's max=/min=, within the machine's clip)
+    limits: tuple = (None, None)  # max=, min= as written (None: absent)
 
     def connect(self, ctx):
         f = self.decl.fields
@@ -78,9 +83,15 @@ class Integrator(Element):
         if isinstance(d.fields.get("ic"), ExprField):
             self.ic_const = ctx.ev(d, "ic", 0.0)
         self.mode = d.fields["mode"].value if "mode" in d.fields else "OP"
+        hi, lo = ctx.ev(d, "max"), ctx.ev(d, "min")
+        if hi is not None and lo is not None and lo > hi:
+            self.err(ctx, d.loc.col, f"{d.id}: limiter min {lo:g} above max {hi:g}")
+        self.limits = (hi, lo)
         clip = ctx.machine["clip"]
         if clip > 0:
-            self.hi, self.lo = clip, -clip
+            hi = clip if hi is None else min(hi, clip)
+            lo = -clip if lo is None else max(lo, -clip)
+        self.hi, self.lo = hi, lo
 
     def d_row(self):
         """Its row of the integrator input matrix D: rawdot = D @ y."""
@@ -126,11 +137,18 @@ class Integrator(Element):
         return IC_SIGN * self.ic_const
 
     def check_ic(self, ctx, x, y):
-        """Report an IC input that depends on integrator outputs (x is not its IC at y)."""
+        """Report an IC input that depends on integrator outputs (x is not its IC at y),
+        and an IC outside the limiter levels."""
         if self.ic_sig is not None and not math.isclose(x, self.ic_output(y), rel_tol=1e-12,
                                                         abs_tol=1e-15):
             self.err(ctx, self.decl.field_cols["ic"], f"{self.id} ic: its IC input depends on "
                      "integrator outputs, so the IC is not defined")
+        hi, lo = self.limits
+        if (hi is not None and x > hi) or (lo is not None and x < lo):
+            col = self.decl.field_cols.get("ic", self.decl.loc.col)
+            levels = " .. ".join("-" if v is None else f"{v:g}" for v in (lo, hi))
+            self.err(ctx, col, f"{self.id}: IC output {x:.6g} MU is outside its limiter levels "
+                               f"({levels}){ctx.case_tag}")
 
     def resetting(self, bits) -> bool:
         """In IC: by its static mode or while its reset logic is true."""
