@@ -17,6 +17,8 @@ import pytest
 from numpy.testing import assert_allclose
 
 from eai680.blocks import integrator, multiplier, summer
+from eai680.emulator.patchfile import parse_file
+from eai680.emulator.sheets import pot_sheet
 from eai680.errors import RunFault
 
 EXACT = 1e-13   # MU: algebraic outputs of exact (polynomial) signals, rounding only
@@ -115,6 +117,19 @@ def test_pot_resolution_rounds_the_setting(run_text, k, resolution, expected):
                        machine=f"pot_resolution = {resolution}"))
     # the rounded setting is a multiple of 0.0001 up to one float rounding (1e-16)
     assert_allclose(r.mu("P001")[0], expected, rtol=0, atol=1e-15)
+
+
+def test_pot_sheet_shows_the_setting_the_run_uses(run_text, write_patch):
+    """One home for the pot setting: with pot_resolution, the sheet's value is the
+    rounded setting the run multiplies by, not the grouping's exact value."""
+    text = patch("P001 pot in=+1 k=0.12346\nP002 pot in=+1 k=0.00996\n", until=0.1,
+                 machine="pot_resolution = 0.0001")
+    rows, _ = pot_sheet(parse_file(write_patch(text)))
+    r = run_text(text)
+    assert [(row.id, row.value) for row in rows] == [("P001", r.mu("P001")[0]),
+                                                     ("P002", r.mu("P002")[0])]
+    assert_allclose([row.value for row in rows], [0.1235, 0.01], rtol=0, atol=1e-15)
+    assert rows[1].flags == ["unused"]      # 0.01 after rounding: not "poor accuracy"
 
 
 ABOVE_ONE = "divide the grouping by 10 and use a gain-10 input"
