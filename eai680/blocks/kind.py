@@ -13,7 +13,10 @@ stages ask the instance, in this order:
 6. at run time: ``row(bits)`` if it is linear once its regime bits are latched, else
    its ``group`` (a Group subclass) evaluates every element of the kind in a level as
    one numpy operation; state kinds (``is_state``) add ``d_row()``, ``operating(bits)``,
-   ``resetting(bits)`` and ``ic_output(y)``.
+   ``resetting(bits)``, ``ic_output(y)`` and ``check_ic(ctx, x, y)``;
+7. the reports ask ``amplifier`` (overload check, amplifier-sheet row), ``state`` (an
+   integrator-input row of the static check and the amplifier sheet) and, for the pot
+   sheet, ``on_pot_sheet`` with the kind's ``setting(decl, values)`` and ``flag(k)``.
 
 A row is a list of (signal index, coefficient): out = sum coeff * signal, signal 0 being
 the +1 MU reference. A surface row is over the extended vector [signals, raw nonlinear
