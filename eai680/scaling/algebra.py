@@ -19,7 +19,7 @@ import math
 from collections import Counter
 from dataclasses import dataclass
 
-from ..emulator.expr import parse_expr
+from ..expr import parse_expr
 
 
 class AlgebraError(ValueError):

@@ -9,7 +9,7 @@ numbers, as Appendix C writes them.
 from __future__ import annotations
 
 from ..emulator.sheets import substitute_scales
-from ..emulator.compile import POT_POOR_ACCURACY
+from ..blocks.pot import POT_POOR_ACCURACY
 from .algebra import Mono, nice_below, nice_number
 from .emit import Emitted, fmt_num
 from .mechanize import Plan, demands, primary

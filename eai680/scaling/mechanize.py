@@ -30,8 +30,8 @@ import ast
 import itertools
 from dataclasses import dataclass, field
 
-from ..emulator.compile import POT_POOR_ACCURACY
-from ..emulator.expr import parse_expr
+from ..blocks.pot import POT_POOR_ACCURACY
+from ..expr import parse_expr
 from ..emulator.sheets import substitute_scales
 from ..errors import Diagnostic, PatchErrors
 from .algebra import AlgebraError, Expander, Mono, Term, is_symbolic_one, paren

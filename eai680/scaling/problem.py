@@ -18,7 +18,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass, field
 
-from ..emulator.expr import Expr, ExprError, evaluate_all, parse_expr
+from ..expr import Expr, ExprError, evaluate_all, parse_expr
 from ..emulator.files import read_bytes
 from ..emulator import settings
 from ..emulator.patchfile import CASE_RE, NAME_RE

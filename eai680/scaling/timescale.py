@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..emulator.expr import ExprError, parse_expr
+from ..expr import ExprError, parse_expr
 from ..errors import UsageError
 from .problem import Problem
 
