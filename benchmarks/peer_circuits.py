@@ -28,42 +28,43 @@ def element_functions(model):
     name = model.signals
     nodes, integ = {}, []
     for el in model.elements.values():
-        k, p = el.kind.keyword, el.p
+        k = el.keyword
         srcs = [name[s] for s, _ in el.ins]
         gains = [g for _, g in el.ins]
         if k == "int":
-            if p["mode"] != "OP" or el.surf:
-                raise NotImplementedError(f"{el.id}: integrator mode or logic")
+            if el.mode != "OP" or el.surf:
+                raise NotImplementedError(f"{el.id}: integrator mode, logic or limiter")
             continue
         if k == "pot":
-            c = p["k"] * gains[0]
+            c = el.k * gains[0]
             nodes[el.id] = (srcs, lambda v, c=c: c * v)
-        elif k in ("sum", "hg") and el.form in ("", "pot"):
-            div = p.get("fb_gain", 1.0) * p.get("fb_k", 1.0)
+        elif k in ("sum", "hg") and getattr(el, "form", "") in ("", "pot"):
+            div = el.fb_gain * el.fb_k
             cs = [-g / div for g in gains]
-            hi, lo = p.get("hi", math.inf), p.get("lo", -math.inf)
+            hi = math.inf if el.hi is None else el.hi
+            lo = -math.inf if el.lo is None else el.lo
             nodes[el.id] = (srcs, lambda *v, cs=cs, hi=hi, lo=lo:
                             min(max(sum(c * x for c, x in zip(cs, v)), lo), hi))
         elif k == "hg" and el.form == "sqrt":
-            c = p.get("mul_k", 1.0) / p.get("fb_gain", 1.0)
+            c = el.mul_k / el.fb_gain
             nodes[el.id] = (srcs, lambda *v, c=c, g=gains:
                             -math.sqrt(max(c * sum(a * x for a, x in zip(g, v)), 0.0)))
         elif k == "mul":
-            c = gains[0] * gains[1] / p.get("mul_k", 1.0)
+            c = gains[0] * gains[1] / el.fb_k
             nodes[el.id] = (srcs, lambda x, y, c=c: -c * x * y)
         elif k == "abs":
             nodes[el.id] = (srcs, lambda v, g=gains[0]: abs(g * v))
         elif k == "cmp":
-            if p["hyst"]:
+            if el.hyst:
                 raise NotImplementedError(f"{el.id}: comparator hysteresis")
             nodes[el.id] = (srcs, lambda *v, g=gains: 1.0 if sum(
                 a * x for a, x in zip(g, v)) > 0 else 0.0)
         elif k == "switch":
-            deps = [srcs[0], p["ctl"]] + ([name[p["alt"]]] if p.get("alt") is not None else [])
-            nodes[el.id] = (deps, lambda v, ctl, alt=0.0, g=gains[0], a=p["alt_sign"],
-                            neg=p["ctl_negate"]: g * v if (ctl > 0.5) != neg else a * alt)
+            deps = [srcs[0], el.ctl.cmp.id] + ([name[el.alt]] if el.alt is not None else [])
+            nodes[el.id] = (deps, lambda v, ctl, alt=0.0, g=gains[0], a=el.alt_sign,
+                            neg=el.ctl.negate: g * v if (ctl > 0.5) != neg else a * alt)
         else:
-            raise NotImplementedError(f"{el.id}: kind {k} {el.form}")
+            raise NotImplementedError(f"{el.id}: kind {k} {getattr(el, 'form', '')}")
     for i, el in enumerate(model.integrators):
         cols = np.flatnonzero(model.D[i])
         cs = [float(model.D[i, j]) for j in cols]
