@@ -49,6 +49,12 @@ def _items(set, words) -> list:
                      f"'NAME=VALUE' strings or one such string, got {type(set).__name__}")
 
 
+def overrides(set=None, *, words: dict = API_WORDS) -> dict:
+    """``set`` (as compile_patch takes it) parsed into the overrides the sheets and the
+    static check take; raises UsageError naming the bad item."""
+    return parse_overrides(_items(set, words), words)
+
+
 def compile_patch(patch, case: str | None = None, set=None, until: float | None = None, *,
                   words: dict = API_WORDS) -> CompiledModel:
     """Compile ``patch`` (a Patch or a path) for ``case`` with ``set`` overrides.

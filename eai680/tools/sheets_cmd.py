@@ -9,9 +9,7 @@ from __future__ import annotations
 import sys
 
 from ..emulator import sheets
-from ..emulator.api import load
-from ..emulator.compile import compile_patch
-from ..emulator.resolve import default_case, parse_overrides
+from ..emulator.api import CLI_WORDS, compile_patch, default_case, load, overrides as parse_set
 from ..errors import RunFault, UsageError
 from .common import EXIT_FINDINGS, EXIT_OK, add_case_arguments
 
@@ -34,7 +32,7 @@ def add_parsers(sub):
 
 def cmd_pots(args) -> int:
     patch = load(args.patch)
-    overrides = parse_overrides(args.set)
+    overrides = parse_set(args.set, words=CLI_WORDS)
     if args.verify and args.amplifiers:
         raise UsageError("--verify checks a pot sheet; it cannot be combined with --amplifiers")
     if args.verify:
@@ -73,7 +71,7 @@ def _verify(patch, args, overrides) -> int:
 def _amplifiers(patch, args, overrides) -> int:
     from ..emulator.api import run
 
-    model = compile_patch(patch, args.case, overrides)
+    model = compile_patch(patch, args.case, args.set, words=CLI_WORDS)
     r = None
     if not args.no_run:
         try:

@@ -9,9 +9,7 @@ from __future__ import annotations
 import sys
 
 from ..emulator import static
-from ..emulator.api import load
-from ..emulator.compile import compile_patch
-from ..emulator.resolve import parse_overrides
+from ..emulator.api import CLI_WORDS, compile_patch, load
 from .common import EXIT_FINDINGS, EXIT_OK, add_case_arguments
 
 
@@ -39,7 +37,7 @@ def add_parsers(sub):
 
 def cmd_static(args) -> int:
     patch = load(args.patch)
-    model = compile_patch(patch, args.case, parse_overrides(args.set))
+    model = compile_patch(patch, args.case, args.set, words=CLI_WORDS)
     eqs = load(args.equations).equations if args.equations else None
     res = static.static_check(model, static.parse_ic(args.ic), args.tol, eqs, args.at_ic)
     if args.format == "csv":
