@@ -161,12 +161,14 @@ class Run:
 
 
 def run(patch, case: str | None = None, set=None, until: float | None = None, *,
-        words: dict = API_WORDS) -> Run:
+        words: dict = API_WORDS, progress=None) -> Run:
     """Compile and run ``patch`` (a Patch, a path, or a CompiledModel); return a Run.
 
     ``case``, ``set`` and ``until`` are as for compile_patch. A CompiledModel is already
     fixed to one case and its settings, so it is run as it is: giving it ``case``,
     ``set`` or ``until`` is refused (compile the Patch again for each variant instead).
+    ``progress``, if given, is called now and then as progress(T, T_end, steps,
+    wall_seconds) during the run.
     """
     if isinstance(patch, CompiledModel):
         given = [n for n, v in (("case", case), ("set", set), ("until", until))
@@ -175,5 +177,5 @@ def run(patch, case: str | None = None, set=None, until: float | None = None, *,
             raise UsageError(f"run(model, {'=..., '.join(given)}=...): a compiled model is "
                              "fixed to one case and its settings and would ignore them; pass "
                              "the patch (a Patch or a path) to run a variant")
-        return Run(simulate(patch))
-    return Run(simulate(compile_patch(patch, case, set, until, words=words)))
+        return Run(simulate(patch, progress=progress))
+    return Run(simulate(compile_patch(patch, case, set, until, words=words), progress=progress))

@@ -222,7 +222,7 @@ class Circuit:
             self.set_bits(bits)
             _, y, aux, rd = self.deriv(x)
             ext = np.concatenate((y, aux, rd))
-            mid = (self.off0 + self.off1) / 2
+            mid = self.off0 / 2 + self.off1 / 2   # (no overflow for levels near 1e308)
             new = (ext @ self.ST + mid) > 0 if ns else bits
             if np.array_equal(new, bits):
                 return bits

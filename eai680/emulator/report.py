@@ -231,6 +231,10 @@ def summary(run, stats: LabelStats | None = None, verbose: bool = False) -> str:
         unit = lay.label_units[name] or "unit not stated"
         lines.append(f"  {name:>10s}: final {st.final[j]: .6g}   min {st.lo[j]: .6g}   "
                      f"max {st.hi[j]: .6g}   ({unit})")
+    for c in run.result.chatter:
+        lines.append("CHATTER: " + c.describe())
+    for note in run.result.notes:
+        lines.append("note: " + note)
     if run.halted:
         lines.append(f"HALTED to HOLD at the first overload: {run.halted[0]} at "
                      f"T={run.halted[1]:.6g} s")

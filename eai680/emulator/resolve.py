@@ -14,8 +14,6 @@ from . import settings
 from .expr import ExprError, evaluate_all, parse_expr
 from .patchfile import MACHINE, PARAMETER, POT, NAME_RE, Patch
 
-MAX_TRACE_ROWS = 5e6  # rows of a trace a run may hold (~ until / sample)
-
 #: How messages name an override, by where it came from: the command line's flags, or
 #: the Python API's keyword arguments (an API user never typed "--set").
 CLI_WORDS = {"set": "--set", "case": "--case NAME", "until": "--until"}
@@ -125,7 +123,6 @@ class _Resolver:
         machine = self._machine(values)
         gains = self._gains(values)
         self._check_base_machine(values)
-        self._check_rows(machine)
         pots = {}
         for pid, (ex, where) in self.pot_exprs.items():
             try:
@@ -231,10 +228,3 @@ class _Resolver:
                          f"numbers separated by commas ({exc})")
             return spec.default
         return gains
-
-    def _check_rows(self, machine):
-        rows = machine["until"] / machine["sample"]
-        if rows > MAX_TRACE_ROWS:
-            where = self.mwhere.get("sample", self.mwhere.get("until", (None, None, "")))
-            self._report(where, f"until/sample asks for {rows:.3g} trace rows, more than "
-                                f"{MAX_TRACE_ROWS:g}: make sample larger")

@@ -131,6 +131,21 @@ SETTINGS = (
             "latches up), 1 = output 0 (division forms are always checked)", rule="flag", status="emulator"),
     Setting("hysteresis", 0.0, "hysteresis of comparators written without hyst=",
             unit="MU", rule="off_or_positive", hi=10.0, status="assumed"),
+    Setting("overload_tol", 1e-6, "an excursion past overload counts only when its peak "
+            "exceeds overload * (1 + overload_tol), so a variable scaled to exactly 1 MU is "
+            "not overloaded by rounding (its time still starts at the threshold); above the "
+            "solver's error at its default tolerance, far below what a lamp resolves",
+            rule="off_or_positive", zero="the bare threshold", lo=1e-15, hi=0.1,
+            status="emulator"),
+    Setting("switch_time", 1e-6, "a comparator's switching time: how often a chattering "
+            "comparator is reported to switch, and its ripple (the run follows the average)",
+            unit="computer s", lo=1e-12, hi=1.0, status="assumed"),
+    Setting("max_steps", 1e6, "run budget: solver steps (accepted, rejected and located "
+            "events); a run that needs more stops with a fault that says why", rule="whole",
+            hi=1e12, status="emulator"),
+    Setting("max_wall", 600.0, "run budget: wall-clock seconds, 0 = no limit",
+            unit="s", rule="off_or_positive", zero="no limit", lo=1e-6, hi=1e9,
+            status="emulator"),
     Setting("default_case", None, "the case run when none is named: a case name, not an "
             "expression", form=CASE_NAME, per_case=False, shown_default="none", status="emulator"),
 )

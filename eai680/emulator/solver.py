@@ -1,68 +1,87 @@
 """The stepper: Dormand-Prince 5(4) with error control, dense output and located events.
 
-Contract of a step (``_step``): from computer time T and integrator state x with the
-derivative f0 = f(T, x) under the latched regime bits, propose x1 = x(T + h) with a
-5th-order formula, estimate the local error with the embedded 4th-order one, and return
-the seven stages (the last is f(T + h, x1), reused as the next f0). The driver accepts
-the step when the scaled RMS error is <= 1, otherwise retries with a smaller h.
+The contract of ``simulate`` (the method itself is in dopri.py, the sliding flow in
+sliding.py):
 
-After an accepted step every switching surface (comparators, limiter corners, absolute
-value signs, clip levels) is evaluated at the middle of the step (on the dense-output
-interpolant) and at its end. A surface whose sign disagrees with its latched bit has
-been crossed: the crossing is located on the interpolant, the step is cut there, the bit
-flips and integration restarts from the event. Bits are never changed inside a step, so
-the right-hand side stays smooth and the method keeps its full order. A surface that
-lands exactly on zero and stays there does not count as a crossing (strict
-inequalities), so a stopped ramp does not retrigger forever. The largest step is ten
-sample intervals unless the machine's max_step says otherwise, so a pulse shorter than
-half a step cannot hide between the checks of a polynomial (error-free) stretch.
-
-Every amplifier output is checked against the overload threshold at the middle and the
-end of every step; threshold crossings are located on the interpolant (first_T, time
-over), and the peak of an overloaded amplifier inside a step is located by a
-golden-section search. Square-root inputs and divisors are checked the same way and a
-sign fault is reported at the located instant it happens.
+1. State. Computer time T, the integrator state x, the latched regime bits (comparator
+   states, limiter and clip corners, absolute-value signs) and f0 = dx/dT at (T, x).
+   Bits never change inside a step, so the right-hand side is smooth there and the
+   method keeps its full order through every discontinuity.
+2. Step. ``dp_step`` proposes x(T + h) and an embedded error estimate; the step is
+   accepted when the scaled RMS error is <= 1 (``StepControl``), else retried smaller.
+   h never exceeds max_step (default MAX_STEP_SAMPLES sample intervals, so a pulse
+   shorter than half a step cannot hide between the checks) nor the end of the run.
+3. Surfaces. After an accepted step every surface is evaluated at the middle of the
+   step (on the dense-output interpolant) and at its end. A surface whose sign
+   disagrees with its bit has been crossed: the first crossing is located on the
+   interpolant (EVENT_XTOL of the step), the step is cut there, the bits flip
+   (repeatedly, while the flips themselves move other surfaces: at most
+   MAX_EVENT_CASCADE times) and integration restarts from the event. A surface exactly
+   on zero agrees with either bit, so a stopped ramp does not retrigger.
+4. Sliding. When a flipped surface pushes back from both sides (a comparator switching
+   a switch in its own loop, no hysteresis) the run follows Filippov's sliding flow on
+   it (sliding.py) instead of chattering, until one side stops pushing back; each
+   episode is reported (element, where, how long, the flips a real comparator with the
+   machine's switch_time would make). A surface that still flips ZENO_FLIPS times
+   within ZENO_SPAN of the run is a fault that says so.
+5. Faults. Every output is checked at the middle and end of every step: a non-finite
+   output, or one past RUNAWAY_MU, stops the run naming the element that ran away
+   first (with its overload, which is the real event) rather than letting the
+   arithmetic overflow; square-root inputs and divisors leaving their domain are
+   located and reported at the instant they do. numpy's floating-point warnings are
+   silenced inside the run: what they would say is reported here instead.
+6. Overloads. Each amplifier's crossings of the overload threshold are located on the
+   interpolant (first_T, time over); the peak of an overloaded amplifier inside a step
+   is found by golden-section search. An excursion counts as an overload only if its
+   peak exceeds threshold * (1 + overload_tol), so a variable scaled to exactly 1 MU is
+   not an overload through rounding; halt=1 drops to HOLD at the threshold crossing of
+   the first excursion that counts.
+7. Samples. Rows at every sample instant (and at the end, or at the halt) come from
+   the interpolant, evaluated for all the rows of a step at once, and go to the sink in
+   chunks of at most SINK_CHUNK_ROWS, in time order, each exactly once. Without a sink
+   the rows are kept in memory, after checking before the run that they fit
+   (MEMORY_TRACE_BYTES).
+8. Budget. A run stops with a fault beyond the machine's max_steps steps or max_wall
+   seconds of wall time. Stiffness (steps held by stability, not accuracy) is detected
+   after a few steps; the fault or note names the fast element, the time constants and
+   what to do. A progress callback, if given, is called every PROGRESS_STEPS steps.
 """
 from __future__ import annotations
 
+import time
+from collections import deque
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 
-from ..errors import RunFault
+from ..errors import RunFault, UsageError
 from .circuit import Circuit
+from .dopri import (STABILITY_LIMIT, StepControl, StiffnessTest, _B, _C, _E, _P, dense,
+                    dense_many, dp_step, jacobian)
+from .sliding import Sliding, slides
 
-# Dormand-Prince 5(4) tableau (Dormand & Prince 1980), with its 4th-order dense output.
-_C = np.array([0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0])
-_A = [
-    [],
-    [1 / 5],
-    [3 / 40, 9 / 40],
-    [44 / 45, -56 / 15, 32 / 9],
-    [19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729],
-    [9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656],
-]
-_B = np.array([35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84, 0.0])
-_E = np.array([-71 / 57600, 0.0, 71 / 16695, -71 / 1920, 17253 / 339200, -22 / 525, 1 / 40])
-_P = np.array([
-    [1, -8048581381 / 2820520608, 8663915743 / 2820520608, -12715105075 / 11282082432],
-    [0, 0, 0, 0],
-    [0, 131558114200 / 32700410799, -68118460800 / 10900136933, 87487479700 / 32700410799],
-    [0, -1754552775 / 470086768, 14199869525 / 1410260304, -10690763975 / 1880347072],
-    [0, 127303824393 / 49829197408, -318862633887 / 49829197408, 701980252875 / 199316789632],
-    [0, -282668133 / 205662961, 2019193451 / 616988883, -1453857185 / 822651844],
-    [0, 40617522 / 29380423, -110615467 / 29380423, 69997945 / 29380423],
-])
+__all__ = ["simulate", "RunResult", "Overload", "Chatter", "SampleSink", "MemorySink",
+           "_B", "_C", "_E", "_P", "_dense"]
+_dense = dense  # the name the tests know
 
-SAFETY = 0.9          # step-size controller safety factor
-GROW_MAX = 5.0        # largest step growth after an accepted step
-SHRINK_MIN = 0.2      # largest step reduction after a rejected step
-ORDER_EXP = 1 / 5     # 1/(q+1) for the 4th-order error estimate
-EVENT_XTOL = 1e-13    # event location tolerance, as a fraction of the step
-MAX_EVENT_CASCADE = 50  # flips at one instant before it counts as chattering
-MAX_STEPS = 2_000_000
+EVENT_XTOL = 1e-13       # event location tolerance, as a fraction of the step
+EVENT_MAX_ITER = 200     # regula falsi iterations (the tolerance is reached long before)
+MAX_EVENT_CASCADE = 50   # flips at one instant before it counts as chattering
+ZENO_FLIPS = 100         # a surface flipping this many times ...
+ZENO_SPAN = 1e-9         # ... within this fraction of the run chatters (no sliding flow)
+GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0  # golden-section search for a peak inside a step
+PEAK_ITERATIONS = 40     # brackets the peak's time to 0.618**40 ~ 4e-9 of the step
+MAX_STEP_SAMPLES = 10    # default largest step: this many sample intervals (max_step = 0)
+RUNAWAY_MU = 1e100       # an output past this has run away (the arithmetic stays finite)
+SAMPLE_RTOL = 1e-14      # a sample this close (relative) to a step's end is that end
+SINK_CHUNK_ROWS = 4096   # rows handed to a sink at a time
+MEMORY_TRACE_BYTES = 2 ** 30  # a trace kept in memory (no sink) may take this much
+PROGRESS_STEPS = 500     # steps between progress calls and wall-time checks
+_NONE = np.zeros(0)
 
 
+# ------------------------------------------------------------------- results
 @dataclass
 class Overload:
     element: str
@@ -74,29 +93,140 @@ class Overload:
 
 
 @dataclass
+class Chatter:
+    """A comparator that chattered: the run followed its average (sliding) flow."""
+
+    element: str
+    surface: str
+    T_start: float
+    t_start: float
+    T_end: float
+    t_end: float
+    flips: float        # estimated switchings of a real comparator (machine switch_time)
+    ripple_MU: float    # estimated peak-to-peak ripple of its input, MU
+    tau: float          # the switching time the estimates assume, computer seconds
+
+    def describe(self):
+        return (f"{self.element} chattered from T={self.T_start:.6g} s (t={self.t_start:.6g} s) "
+                f"to T={self.T_end:.6g} s (t={self.t_end:.6g} s): the trace is the average "
+                f"(sliding on its switching surface); a real comparator would switch about "
+                f"{self.flips:,.0f} times (switch_time {self.tau:g} s) with a ripple of about {self.ripple_MU:.2g} MU")
+
+
+@dataclass
 class RunResult:
-    """What a run produced: samples of every signal, overloads, events, statistics."""
+    """What a run produced: samples of every signal (None when streamed to a sink),
+    overloads, events, chattering, notes, statistics."""
 
     model: object
-    T: np.ndarray
-    Y: np.ndarray                  # samples x signals, MU
+    T: np.ndarray | None
+    Y: np.ndarray | None           # samples x signals, MU
     peaks: np.ndarray              # peak |output| per signal over the whole run, MU
     overloads: list
     events: list                   # (T, element, surface, new bit)
     stats: dict = field(default_factory=dict)
     halted: tuple | None = None    # (element, T) when halt-to-HOLD stopped the run
+    chatter: list = field(default_factory=list)   # Chatter episodes
+    notes: list = field(default_factory=list)     # what the user should know (stiffness)
 
     @property
     def t(self):
-        return self.T / self.model.time_scale
+        return None if self.T is None else self.T / self.model.time_scale
 
 
-def _dense(x0, h, K, theta):
-    th = np.array([theta, theta ** 2, theta ** 3, theta ** 4])
-    return x0 + h * (K.T @ (_P @ th))
+# --------------------------------------------------------------------- sinks
+class SampleSink(Protocol):
+    def start(self, model) -> None: ...
+    def write(self, T: np.ndarray, Y: np.ndarray) -> None: ...
+    def close(self) -> None: ...
 
 
-def _locate(fun, bit_old, h=None):
+class MemorySink:
+    """Keeps the rows in memory: RunResult.T and .Y of a run without a sink."""
+
+    def start(self, model):
+        self.chunks_T, self.chunks_Y, self.n_sig = [], [], model.n_sig
+
+    def write(self, T, Y):
+        self.chunks_T.append(T)
+        self.chunks_Y.append(Y)
+
+    def close(self):
+        if self.chunks_T:
+            self.T, self.Y = np.concatenate(self.chunks_T), np.concatenate(self.chunks_Y)
+        else:
+            self.T, self.Y = np.zeros(0), np.zeros((0, self.n_sig))
+        self.chunks_T = self.chunks_Y = None
+
+
+class _Samples:
+    """The sample schedule (k * sample_T, and the end) and the chunked hand-over."""
+
+    def __init__(self, sample_T, T_end, n_sig, sink):
+        self.dT, self.T_end = sample_T, T_end
+        self.n = int(np.floor(T_end / sample_T + 1e-9)) + 1
+        self.extra = T_end - (self.n - 1) * sample_T > 1e-9 * sample_T  # a row at the end
+        self.sink, self.n_sig = sink, n_sig
+        self.k = 0
+        self._new_chunk()
+
+    @property
+    def rows(self):
+        return self.n + int(self.extra)
+
+    def _new_chunk(self):
+        self.bT = np.empty(SINK_CHUNK_ROWS)
+        self.bY = np.empty((SINK_CHUNK_ROWS, self.n_sig))
+        self.fill = 0
+
+    def time(self, k):
+        return k * self.dT if k < self.n else self.T_end
+
+    def due(self, T1, limit):
+        """Sample times up to T1 (at most ``limit`` of them), from the next one on."""
+        hi = min(self.rows, self.k + limit)
+        last = T1 * (1 + SAMPLE_RTOL) + 1e-300
+        if self.k >= hi or self.time(self.k) > last:
+            return _NONE
+        ks = np.arange(self.k, min(hi, self.n))
+        Ts = ks * self.dT
+        if hi > self.n:
+            Ts = np.append(Ts, self.T_end)
+        return Ts[Ts <= last]
+
+    def put(self, Ts, Ys):
+        i = 0
+        while i < len(Ts):
+            take = min(len(Ts) - i, SINK_CHUNK_ROWS - self.fill)
+            self.bT[self.fill:self.fill + take] = Ts[i:i + take]
+            self.bY[self.fill:self.fill + take] = Ys[i:i + take]
+            self.fill += take
+            i += take
+            if self.fill == SINK_CHUNK_ROWS:
+                self.flush()
+        self.k += len(Ts)
+
+    def flush(self):
+        if self.fill:
+            self.sink.write(self.bT[:self.fill], self.bY[:self.fill])
+            self._new_chunk()
+
+
+def memory_check(model, T_end):
+    """Refuse, before the run, a trace that would not fit in memory."""
+    n = int(np.floor(T_end / model.sample_T + 1e-9)) + 2
+    cols = model.n_sig + 1
+    need = n * cols * 8.0
+    if need > MEMORY_TRACE_BYTES:
+        raise UsageError(f"the trace would hold {n:,} rows x {cols:,} columns = "
+                         f"{need / 2 ** 30:.3g} GiB, more than the "
+                         f"{MEMORY_TRACE_BYTES / 2 ** 30:g} GiB a run keeps in memory: raise "
+                         "sample or shorten until, or stream with the CLI (eai680 run writes "
+                         "trace.csv as it goes)")
+
+
+# ------------------------------------------------------------------ helpers
+def _locate(fun, bit_old):
     """Find where fun leaves the side of its latched bit, for theta in (0, 1].
 
     bit_old True means fun >= 0 is the old side. Illinois regula falsi; returns
@@ -106,7 +236,7 @@ def _locate(fun, bit_old, h=None):
     a, b = 0.0, 1.0
     fa, fb = fun(a), fun(b)
     side = 0
-    for _ in range(200):
+    for _ in range(EVENT_MAX_ITER):
         if b - a <= EVENT_XTOL:
             break
         m = 0.5 * (a + b)
@@ -128,33 +258,76 @@ def _locate(fun, bit_old, h=None):
     return b
 
 
-GOLDEN = (np.sqrt(5.0) - 1.0) / 2.0  # golden-section search for a peak inside a step
-PEAK_ITERATIONS = 40   # brackets the peak's time to 0.618**40 ~ 4e-9 of the step
-MAX_STEP_SAMPLES = 10  # default largest step: this many sample intervals (machine max_step = 0)
-MAX_ROWS = 5_000_000   # trace rows a run may hold (until / sample); more is refused at compile
-
-
 def _mismatch(bits, g):
     """Surfaces whose value disagrees with the latched bit (zero agrees with either)."""
     return np.where(bits, g < 0, g > 0)
 
 
+def _golden_max(f, lo, hi):
+    """Largest value of a unimodal f on [lo, hi] (golden-section search)."""
+    u, v = hi - GOLDEN * (hi - lo), lo + GOLDEN * (hi - lo)
+    fu, fv = f(u), f(v)
+    for _ in range(PEAK_ITERATIONS):
+        if fu < fv:
+            lo, u, fu = u, v, fv
+            v = lo + GOLDEN * (hi - lo)
+            fv = f(v)
+        else:
+            hi, v, fv = v, u, fu
+            u = hi - GOLDEN * (hi - lo)
+            fu = f(u)
+    return max(fu, fv)
+
+
+class _Lamps:
+    """Overload bookkeeping per amplifier: open excursions above the threshold, and the
+    ones that count (peak above threshold * (1 + tol))."""
+
+    def __init__(self, thr, tol, a0):
+        self.thr, self.thr_c = thr, thr * (1.0 + tol)
+        self.over = a0 > thr
+        self.since = np.where(self.over, 0.0, np.nan)
+        self.peak = np.where(self.over, a0, 0.0)
+        self.first_T = np.full(len(a0), np.nan)
+        self.time_over = np.zeros(len(a0))
+
+    def close(self, j, Tc, force=False):
+        if force or self.peak[j] > self.thr_c:
+            self.time_over[j] += Tc - self.since[j]
+            if np.isnan(self.first_T[j]):
+                self.first_T[j] = self.since[j]
+        self.over[j] = False
+        self.since[j] = np.nan
+        self.peak[j] = 0.0
+
+    def counting(self):
+        """Open excursions that count already."""
+        return self.over & (self.peak > self.thr_c)
+
+
+# ------------------------------------------------------------------- stepper
 class _Stepper:
     """One run: the integration loop of ``simulate`` and its bookkeeping."""
 
-    def __init__(self, model, T_end):
+    def __init__(self, model, T_end, sink, progress):
         m = model.values.machine
         self.model, self.m = model, m
         self.circ = circ = Circuit(model)
+        self.rhs = circ.deriv
+        self.outputs = lambda x: circ.signals(x)[0]   # y alone (the rhs's, while sliding)
+        self.sliding = None            # (Sliding, surface index, start T, d0, d1)
+        self.alt = None                # two more circuits for a sliding flow (lazily)
         self.T_end = T_end
-        self.rtol, self.atol = m["rtol"], m["atol"]
         self.max_step = m["max_step"] if m["max_step"] > 0 else MAX_STEP_SAMPLES * model.sample_T
-        self.thr = m["overload"]
+        self.ctl = StepControl(m["rtol"], m["atol"], self.max_step)
         self.halt = m["halt"] > 0
         self.check_sqrt = m["sqrt_negative"] == 0
+        self.max_steps, self.max_wall = m["max_steps"], m["max_wall"]
+        self.switch_time = m["switch_time"]
         self.ts = model.time_scale
         self.amps = model.amplifiers
         self.names = model.signals
+        self.order = self._evaluation_order()
         self.x = model.x0.astype(float).copy()
         self.T = 0.0
         self.bits = circ.consistent_bits(self.x)
@@ -162,139 +335,210 @@ class _Stepper:
         self.f0, y0, _, _ = circ.deriv(self.x)
         self.y_prev = y0
         self.nfev = 1
-        n_samp = int(np.floor(T_end / model.sample_T + 1e-9)) + 1
-        T_s = np.arange(n_samp) * model.sample_T
-        if T_end - T_s[-1] > 1e-9 * model.sample_T:
-            T_s = np.append(T_s, T_end)          # the last row is at the end of the run
-        self.T_s = T_s
-        self.Y = np.full((len(T_s), model.n_sig), np.nan)
-        self.Y[0] = y0
-        self.k_next = 1
+        self.sink = sink
+        self.samples = _Samples(model.sample_T, T_end, model.n_sig, sink)
         self.peaks = np.abs(y0)
-        self.over = np.abs(y0[self.amps]) > self.thr
-        self.first_T = np.where(self.over, 0.0, np.nan)
-        self.time_over = np.zeros(len(self.amps))
-        self.over_since = np.where(self.over, 0.0, np.nan)
-        self.events = []
+        self.lamps = _Lamps(m["overload"], m["overload_tol"], np.abs(y0[self.amps]))
+        self.events, self.chatter, self.notes = [], [], []
+        self.flip_times = {}
         self.halted = None
         self.stats = {"steps": 0, "rejected": 0, "events": 0}
+        self.stiff = StiffnessTest()
+        self.stiff_told = False
+        self.progress = progress
+        self.t0 = time.monotonic()
+        self.has_domain = bool(circ.domain_margins(y0, True))
         self._fault(0.0, y0)
-        if self.halt and self.over.any():
-            self.halted = (self.names[self.amps[int(np.argmax(self.over))]], 0.0)
+        self.samples.put(np.array([0.0]), y0[None])
+        if self.halt and self.lamps.counting().any():
+            j = int(np.argmax(self.lamps.counting()))
+            self.halted = (self.names[self.amps[j]], 0.0)
+
+    def _evaluation_order(self):
+        """Signals in the order the circuit computes them (the first bad one is the cause)."""
+        order = [el.sig for el in self.model.integrators]
+        for lin, nl in self.model.levels:
+            order += [el.sig for el in lin]
+            order += [el.sig for els in nl.values() for el in els]
+        seen = set(order)
+        return np.array(order + [s for s in range(1, self.model.n_sig) if s not in seen],
+                        dtype=int)
+
+    def fault(self, who, Tn, message):
+        return RunFault(who, Tn, Tn / self.ts, message)
 
     # ------------------------------------------------------------- faults
-    def _violation(self, y):
-        """Worst domain margin of the square-root and division forms (>= 0: a fault)."""
-        m = [d[3] for d in self.circ.domain_margins(y, self.check_sqrt)]
-        return max(m) if m else -np.inf
+    def _since(self, sig):
+        """' (overloaded since T=...)' for an amplifier that overloaded, else ''."""
+        where = np.flatnonzero(self.amps == sig)
+        if not len(where):
+            return ""
+        j = where[0]
+        T0 = self.lamps.first_T[j]
+        if np.isnan(T0):
+            T0 = self.lamps.since[j]
+        if np.isnan(T0):
+            return ""
+        return f"; it has been overloaded since T={T0:.6g} s (t={T0 / self.ts:.6g} s)"
+
+    def _runaway(self, Tn, y):
+        """Raise if an output is not finite or has run away past RUNAWAY_MU."""
+        a = np.abs(y)
+        if np.max(a, initial=0.0) <= RUNAWAY_MU:
+            return
+        bad = ~(a[self.order] <= RUNAWAY_MU)
+        sig = int(self.order[int(np.argmax(bad))])
+        if np.isfinite(y[sig]):
+            what = (f"output ran away past {RUNAWAY_MU:g} MU ({y[sig]:.3g} MU): the circuit "
+                    "is unstable")
+        else:
+            what = "output is not a finite number (the arithmetic overflowed)"
+        raise self.fault(self.names[sig], Tn, what + self._since(sig))
 
     def _fault(self, Tn, y):
-        bad = ~np.isfinite(y)
-        if bad.any():
-            j = int(np.argmax(bad))
-            raise RunFault(self.names[j], Tn, Tn / self.ts, "output is not a finite number")
+        self._runaway(Tn, y)
+        if not self.has_domain:
+            return
         faults = self.circ.domain_faults(y, self.check_sqrt)
         if faults:
             hint = ("; the real circuit latches up (machine setting sqrt_negative=1 makes a "
                     "square root of a negative input output 0)" if "square-root" in faults[0][1]
                     else "; the real circuit latches up")
-            raise RunFault(faults[0][0], Tn, Tn / self.ts, faults[0][1] + hint)
+            raise self.fault(faults[0][0], Tn, faults[0][1] + hint)
+
+    def _violation(self, y):
+        """Worst domain margin of the square-root and division forms (>= 0: a fault)."""
+        m = [d[3] for d in self.circ.domain_margins(y, self.check_sqrt)]
+        return max(m) if m else -np.inf
 
     def _check_domain(self, x, h, K, thetas, ys):
         """Locate the first instant a square-root or division form leaves its domain."""
         prev = 0.0
         for th, y in zip(thetas, ys):
-            if self._violation(y) >= 0:
+            self._runaway(self.T + th * h, y)
+            if self.has_domain and self._violation(y) >= 0:
                 def fun(u, a=prev, b=th):
-                    return self._violation(self.circ.signals(_dense(x, h, K, a + u * (b - a)))[0])
+                    return self._violation(self.outputs(dense(x, h, K, a + u * (b - a))))
                 u = _locate(fun, False)
                 tc = prev + u * (th - prev)
-                yc = self.circ.signals(_dense(x, h, K, tc))[0]
-                self._fault(self.T + tc * h, yc)
+                self._fault(self.T + tc * h, self.outputs(dense(x, h, K, tc)))
                 self._fault(self.T + th * h, y)   # (rounding: report at the point itself)
             prev = th
 
     # ------------------------------------------------------------ overloads
-    def _overloads(self, x, h, K, thetas, ys):
+    def _step_peaks(self, x, h, K, theta_end, ym, y1):
+        """|y| of the amplifiers at the middle, with the peak of any overloaded amplifier
+        that peaks inside this step located (golden section)."""
+        amps = self.amps
+        a, b, c = np.abs(self.y_prev[amps]), np.abs(ym[amps]), np.abs(y1[amps])
+        for j in np.flatnonzero((b > a) & (b >= c) & (b > self.lamps.thr)):
+            sj = amps[j]
+            b[j] = max(b[j], _golden_max(
+                lambda t, sj=sj: abs(self.outputs(dense(x, h, K, t))[sj]), 0.0, theta_end))
+            self.peaks[sj] = max(self.peaks[sj], b[j])
+        return b
+
+    def _overloads(self, x, h, K, thetas, ys, mid_peak):
         """Track threshold crossings over the sub-intervals; return the halt theta or None."""
-        amps, thr = self.amps, self.thr
+        amps, L = self.amps, self.lamps
         prev_t = 0.0
-        for th, y in zip(thetas, ys):
-            now = np.abs(y[amps]) > thr
-            halt_at = None
-            for j in np.flatnonzero(now != self.over):
+        starts = {}
+        for n, (th, y) in enumerate(zip(thetas, ys)):
+            ay = np.abs(y[amps])
+            a = mid_peak if n == 0 else ay
+            now = ay > L.thr
+            for j in np.flatnonzero(now != L.over):
                 sj = amps[j]
 
-                def fun(u, a=prev_t, b=th, sj=sj):
-                    return abs(self.circ.signals(_dense(x, h, K, a + u * (b - a)))[0][sj]) - thr
+                def fun(u, a0=prev_t, b0=th, sj=sj):
+                    return abs(self.outputs(dense(x, h, K, a0 + u * (b0 - a0)))[sj]) - L.thr
 
-                tc = prev_t + _locate(fun, bool(self.over[j])) * (th - prev_t)
-                Tc = self.T + tc * h
+                tc = prev_t + _locate(fun, bool(L.over[j])) * (th - prev_t)
                 if now[j]:
-                    self.over_since[j] = Tc
-                    if np.isnan(self.first_T[j]):
-                        self.first_T[j] = Tc
-                    if self.halt and (halt_at is None or tc < halt_at[0]):
-                        halt_at = (tc, self.names[sj])
+                    L.over[j], L.since[j], L.peak[j] = True, self.T + tc * h, L.thr
+                    starts[j] = tc
                 else:
-                    self.time_over[j] += Tc - self.over_since[j]
-                    self.over_since[j] = np.nan
-            if halt_at is not None:
-                yh = self.circ.signals(_dense(x, h, K, halt_at[0]))[0]
-                self.peaks = np.maximum(self.peaks, np.abs(yh))
-                self.halted = (halt_at[1], self.T + halt_at[0] * h)
-                return halt_at[0]
-            self.over = now
+                    L.close(j, self.T + tc * h)
+            L.peak = np.where(L.over, np.maximum(L.peak, a), L.peak)
+            if self.halt:
+                hit = np.flatnonzero(L.counting())
+                if len(hit):
+                    tcs = [starts.get(j, 0.0) for j in hit]
+                    k = int(np.argmin(tcs))
+                    self.halted = (self.names[amps[hit[k]]], self.T + tcs[k] * h)
+                    return tcs[k]
             self.peaks = np.maximum(self.peaks, np.abs(y))
             prev_t = th
         return None
 
-    def _refine_peaks(self, x, h, K, theta_end, ym, y1):
-        """Locate the maximum of an overloaded amplifier that peaks inside this step."""
-        amps = self.amps
-        a, b, c = np.abs(self.y_prev[amps]), np.abs(ym[amps]), np.abs(y1[amps])
-        for j in np.flatnonzero((b > a) & (b >= c) & (b > self.thr)):
-            sj = amps[j]
-
-            def f(t, sj=sj):
-                return abs(self.circ.signals(_dense(x, h, K, t))[0][sj])
-
-            lo, hi = 0.0, theta_end
-            g = GOLDEN
-            u, v = hi - g * (hi - lo), lo + g * (hi - lo)
-            fu, fv = f(u), f(v)
-            for _ in range(PEAK_ITERATIONS):
-                if fu < fv:
-                    lo, u, fu = u, v, fv
-                    v = lo + g * (hi - lo)
-                    fv = f(v)
-                else:
-                    hi, v, fv = v, u, fu
-                    u = hi - g * (hi - lo)
-                    fu = f(u)
-            self.peaks[sj] = max(self.peaks[sj], fu, fv)
-
     # -------------------------------------------------------------- samples
     def _samples(self, x, h, K, T1, y1):
-        T_s = self.T_s
-        while self.k_next < len(T_s) and T_s[self.k_next] <= T1 * (1 + 1e-14) + 1e-300:
-            if abs(T_s[self.k_next] - T1) <= 1e-14 * max(1.0, T1):
-                row = y1
-            else:
-                row = self.circ.signals(_dense(x, h, K, (T_s[self.k_next] - self.T) / h))[0]
-            self.Y[self.k_next] = row
-            self.peaks = np.maximum(self.peaks, np.abs(row))
-            self.k_next += 1
+        """Rows for the sample instants in (T, T1], interpolated all at once."""
+        s = self.samples
+        while True:
+            Ts = s.due(T1, SINK_CHUNK_ROWS)
+            if not len(Ts):
+                return
+            more = len(Ts) == SINK_CHUNK_ROWS
+            at_end = np.abs(Ts - T1) <= SAMPLE_RTOL * max(1.0, T1)
+            Y = np.empty((len(Ts), self.model.n_sig))
+            inner = ~at_end
+            if inner.sum() == 1:      # one row: the unbatched evaluation is cheaper
+                Y[inner] = self.outputs(dense(x, h, K, (Ts[inner][0] - self.T) / h))
+            elif inner.any():
+                Y[inner] = self.outputs(dense_many(x, h, K, (Ts[inner] - self.T) / h))
+            Y[at_end] = y1
+            self.peaks = np.maximum(self.peaks, np.abs(Y).max(axis=0))
+            s.put(Ts, Y)
+            if not more:
+                return
 
     # --------------------------------------------------------------- events
+    def _switch_values(self, y, aux, rd, x):
+        """(values, bits) of every surface, and while sliding of its two exits."""
+        g = self.circ.surface_values(y, aux, rd)
+        if self.sliding is None:
+            return g, self.bits
+        sl, j = self.sliding[0], self.sliding[1]
+        g = np.array(g, dtype=float)
+        g[..., j] = 0.0
+        return (np.concatenate((g, sl.exits(x)), axis=-1),
+                np.concatenate((self.bits, [True, True])))
+
+    def _locate_surfaces(self, x, h, K, xm, outm, x1, out1):
+        """Earliest theta at which a surface disagrees with its bit, or None."""
+        if not len(self.bits):
+            return None
+        g, bits = self._switch_values(outm[1], outm[2], outm[3], xm)
+        cr = _mismatch(bits, g)
+        window = (0.0, 0.5)
+        if not cr.any():
+            g, bits = self._switch_values(out1[1], out1[2], out1[3], x1)
+            cr = _mismatch(bits, g)
+            window = (0.5, 1.0)
+            if not cr.any():
+                return None
+        a, b = window
+        best = b
+        for j in np.flatnonzero(cr):
+            def g_at(u, j=j):
+                xs = dense(x, h, K, a + u * (b - a))
+                _, ys, auxs, rds = self.rhs(xs)
+                return self._switch_values(ys, auxs, rds, xs)[0][j]
+            best = min(best, a + _locate(g_at, bool(bits[j])) * (b - a))
+        return best
+
     def _flip(self):
-        """Flip every bit its surface disagrees with at the current instant, repeatedly."""
+        """Flip every bit its surface disagrees with at the current instant, repeatedly;
+        return the surfaces that flipped."""
         circ, model = self.circ, self.model
+        flipped = np.zeros(len(self.bits), dtype=bool)
         for _ in range(MAX_EVENT_CASCADE):
             _, ye, auxe, rde = circ.deriv(self.x)
             flip = _mismatch(self.bits, circ.surface_values(ye, auxe, rde))
             if not flip.any():
-                return
+                return flipped
+            flipped |= flip
             was_reset = circ.resetting()
             y_before = ye
             for j in np.flatnonzero(flip):
@@ -315,134 +559,241 @@ class _Stepper:
                         self.x[i] = -el.p["ic_sign"] * ye[el.p["ic_sig"]]
                     else:
                         self.x[i] = -el.p.get("ic_const", 0.0)
-        raise RunFault(model.surfaces[int(np.argmax(flip))].owner, self.T, self.T / self.ts,
-                       "switching chatters: the surfaces keep flipping at one instant")
+        raise self.fault(model.surfaces[int(np.argmax(flip))].owner, self.T,
+                         "switching chatters: the surfaces keep flipping at one instant")
 
-    def _locate_surfaces(self, x, h, K, y_mid, aux_mid, rd_mid, y1, aux1, rd1):
-        """Earliest theta at which a surface disagrees with its bit, or None."""
-        circ, bits = self.circ, self.bits
-        if not len(bits):
-            return None
-        cr = _mismatch(bits, circ.surface_values(y_mid, aux_mid, rd_mid))
-        window = (0.0, 0.5)
-        if not cr.any():
-            cr = _mismatch(bits, circ.surface_values(y1, aux1, rd1))
-            window = (0.5, 1.0)
-            if not cr.any():
-                return None
-        a, b = window
-        best = b
-        for j in np.flatnonzero(cr):
-            def g_at(u, j=j):
-                _, ys, auxs, rds = circ.deriv(_dense(x, h, K, a + u * (b - a)))
-                return circ.surface_values(ys, auxs, rds)[j]
-            best = min(best, a + _locate(g_at, bool(bits[j])) * (b - a))
-        return best
+    def _zeno(self, flipped):
+        """A surface that keeps flipping within a vanishing time chatters (a fault)."""
+        for j in np.flatnonzero(flipped):
+            dq = self.flip_times.setdefault(j, deque(maxlen=ZENO_FLIPS))
+            dq.append(self.T)
+            if len(dq) == ZENO_FLIPS and dq[-1] - dq[0] <= ZENO_SPAN * self.T_end:
+                owner = self.model.surfaces[j].owner
+                raise self.fault(owner, self.T, f"switching chatters: {owner} flipped "
+                                 f"{ZENO_FLIPS} times in {dq[-1] - dq[0]:.3g} s; give its "
+                                 "comparator some hysteresis (hyst=) or break the loop")
+
+    def _circuits_for(self, j):
+        """Two circuits latched like the run's except bit j (False, True)."""
+        if self.alt is None:
+            self.alt = (Circuit(self.model), Circuit(self.model))
+        for c, b in zip(self.alt, (False, True)):
+            bits = self.bits.copy()
+            bits[j] = b
+            c.set_bits(bits)
+        return self.alt
+
+    def _try_slide(self, flipped):
+        for j in np.flatnonzero(flipped):
+            c0, c1 = self._circuits_for(j)
+            rates = slides(c0, c1, j, self.x)
+            if rates is not None:
+                sl = Sliding(c0, c1, j, self.max_step)
+                self.sliding = (sl, j, self.T, rates[0], rates[1])
+                self.rhs = sl.deriv
+                self.outputs = lambda x: sl.deriv(x)[1]
+                return
+
+    def _end_slide(self, side=None):
+        """Leave the sliding flow; side: the bit of the side it leaves to (None: keep)."""
+        sl, j, T0, d0, d1 = self.sliding
+        self.sliding, self.rhs = None, self.circ.deriv
+        self.outputs = lambda x: self.circ.signals(x)[0]
+        if side is not None and bool(self.bits[j]) != side:
+            self.bits = self.bits.copy()
+            self.bits[j] = side
+            s = self.model.surfaces[j]
+            self.events.append((self.T, s.owner, s.name, side))
+        self.circ.set_bits(self.bits)
+        tau, r = self.switch_time, d0 / -d1
+        period = tau * (2 + r + 1 / r)
+        self.chatter.append(Chatter(self.model.surfaces[j].owner, self.model.surfaces[j].name,
+                                    T0, T0 / self.ts, self.T, self.T / self.ts,
+                                    2 * (self.T - T0) / period, tau * (d0 - d1), tau))
+
+    def _event(self):
+        """The bookkeeping at a located event (the state is at the event)."""
+        self.stats["events"] += 1
+        if self.sliding is not None:
+            # an exit leaves to the side that still pushes; another surface's event
+            # ends the slide too (it is taken up again at the next crossing if it holds)
+            d0, minus_d1 = self.sliding[0].exits(self.x)
+            side = False if d0 <= 0 < minus_d1 else True if minus_d1 <= 0 < d0 else None
+            self._end_slide(side)
+        flipped = self._flip()
+        self._zeno(flipped)
+        if flipped.any():
+            self._try_slide(flipped)
+        self.f0, self.y_prev, _, _ = self.rhs(self.x)
+
+    # --------------------------------------------------------------- budget
+    def _budget(self):
+        st = self.stats
+        n = st["steps"] + st["rejected"]
+        if n > self.max_steps:
+            raise self.fault("solver", self.T, f"the run needs more than max_steps = "
+                             f"{self.max_steps:g} steps (it reached T={self.T:.6g} s of "
+                             f"{self.T_end:.6g} s){self._why_slow()}")
+        if n % PROGRESS_STEPS == 0:
+            wall = time.monotonic() - self.t0
+            if self.max_wall > 0 and wall > self.max_wall:
+                raise self.fault("solver", self.T, f"the run took more than max_wall = "
+                                 f"{self.max_wall:g} s of wall time (it reached "
+                                 f"T={self.T:.6g} s of {self.T_end:.6g} s){self._why_slow()}")
+            if self.progress is not None:
+                self.progress(self.T, self.T_end, st["steps"], wall)
+
+    def _why_slow(self):
+        if self.stiff_told:
+            return "; " + self.notes[0] if self.notes else ""
+        if self.stats["events"] > self.stats["steps"] / 4:
+            owners = {}
+            for e in self.events[-1000:]:
+                owners[e[1]] = owners.get(e[1], 0) + 1
+            top = max(owners, key=owners.get)
+            return (f"; {self.stats['events']} switching events, most recently mostly on "
+                    f"{top}: give its comparator some hysteresis (hyst=)")
+        return "; is the circuit unstable or the tolerance too tight?"
+
+    def _stiffness(self):
+        """Called once the step is held by stability: name the fast mode; refuse the run
+        if finishing it would exceed the step budget."""
+        self.stiff_told = True
+        J = jacobian(self.rhs, self.x)
+        self.nfev += 2 * len(self.x)
+        lam, vec = np.linalg.eig(J)
+        mag = np.abs(lam)
+        k = int(np.argmax(mag))
+        fast = self.model.integrators[int(np.argmax(np.abs(vec[:, k])))].id
+        tau_f = 1.0 / mag[k]
+        slow = mag[(mag > mag[k] * 1e-12) & (mag < mag[k])]
+        against = (f"a slowest mode of {1.0 / slow.min():.3g} s" if len(slow)
+                   else f"a run of {self.T_end:.3g} s")
+        need = (self.T_end - self.T) * mag[k] / STABILITY_LIMIT
+        msg = (f"stiff circuit: {fast} leads a mode with a time constant of {tau_f:.3g} s of "
+               f"computer time (t: {tau_f / self.ts:.3g} s) against {against}, so stability "
+               f"holds each explicit step near {STABILITY_LIMIT * tau_f:.2g} s and the rest "
+               f"of the run needs about {need:,.0f} steps. The real machine's integrators "
+               "ran at x1 and x10 (faster only for repetitive operation): rescale time so "
+               f"that this mode runs at such a rate, or, if it settles at once on the scale "
+               f"of the run, replace the loop through {fast} by its static value")
+        self.notes.append(msg)
+        if self.stats["steps"] + self.stats["rejected"] + need > self.max_steps:
+            raise self.fault(fast, self.T, msg + f" (budget max_steps = {self.max_steps:g})")
 
     # ----------------------------------------------------------------- loop
+    def _accepted(self, h, err, K, x1, out1):
+        """The bookkeeping of an accepted step; returns the next h (None: the run halted)."""
+        x, T = self.x, self.T
+        h_next = StepControl.accepted(h, err)
+        xm = dense(x, h, K, 0.5)
+        outm = self.rhs(xm)
+        self.nfev += 1
+        theta_end = self._locate_surfaces(x, h, K, xm, outm, x1, out1)
+        crossed = theta_end is not None
+        ym = outm[1]
+        if crossed:
+            x1 = dense(x, h, K, theta_end)
+            out1 = self.rhs(x1)
+            ym = self.outputs(dense(x, h, K, 0.5 * theta_end))
+            self.nfev += 2
+        else:
+            theta_end = 1.0
+        y1 = out1[1]
+        tm = 0.5 * theta_end
+        self._check_domain(x, h, K, (tm, theta_end), (ym, y1))
+        mid_peak = self._step_peaks(x, h, K, theta_end, ym, y1)
+        halt_theta = self._overloads(x, h, K, (tm, theta_end), (ym, y1), mid_peak)
+        if halt_theta is not None:
+            Tc = T + halt_theta * h
+            xh = dense(x, h, K, halt_theta)
+            yh = self.outputs(xh)
+            self._samples(x, h, K, Tc, yh)
+            last = self.samples.time(self.samples.k - 1) if self.samples.k else -1.0
+            if last < Tc:          # the last row is where the run halted
+                self.samples.put(np.array([Tc]), yh[None])
+            self.peaks = np.maximum(self.peaks, np.abs(yh))
+            self.T, self.x = Tc, xh
+            return None
+        T1 = T + theta_end * h
+        self._samples(x, h, K, T1, y1)
+        self.T, self.x, self.f0, self.y_prev = T1, x1, out1[0], y1
+        if crossed:
+            self._event()
+            h_next = max(h_next, h)
+        return h_next
+
     def run(self) -> RunResult:
-        circ, ts, names = self.circ, self.ts, self.names
         T_end = 0.0 if self.halted else self.T_end
-        h = min(self.max_step, self.model.sample_T, T_end) if T_end > 0 else 0.0
-        if len(self.x):
-            d1 = np.sqrt(np.mean((self.f0 / (self.atol + self.rtol * np.abs(self.x))) ** 2))
-            if d1 > 0:
-                h = min(h, 0.01 / d1)
-        h = max(h, 1e-12 * max(T_end, 1.0))
-        n = len(self.x)
+        h = self.ctl.first(self.x, self.f0, T_end, self.model.sample_T)
         while self.T < T_end * (1 - 1e-15) and self.halted is None:
-            x, T = self.x, self.T
-            if self.stats["steps"] + self.stats["rejected"] > MAX_STEPS:
-                raise RunFault("solver", T, T / ts, f"more than {MAX_STEPS} steps; is the circuit "
-                               "unstable or the tolerance too tight?")
-            h = min(h, self.max_step, T_end - T)
-            K = np.empty((7, n))
-            K[0] = self.f0
-            for i in range(1, 6):
-                K[i] = circ.deriv(x + h * (np.dot(_A[i], K[:i]) if n else 0.0))[0]
-            x1 = x + h * (_B[:6] @ K[:6]) if n else x.copy()
-            f1, y1, aux1, rd1 = circ.deriv(x1)
-            K[6] = f1
+            self._budget()
+            h = min(h, self.max_step, T_end - self.T)
+            x1, K, out1, x6 = dp_step(self.rhs, self.x, self.f0, h)
             self.nfev += 6
-            if n:
-                scale = self.atol + self.rtol * np.maximum(np.abs(x), np.abs(x1))
-                err = np.sqrt(np.mean((h * (_E @ K) / scale) ** 2))
-            else:
-                err = 0.0
-            if not np.isfinite(err) or err > 1.0:
+            err = self.ctl.error(self.x, x1, K, h)
+            if not err <= 1.0:
                 self.stats["rejected"] += 1
-                h *= SHRINK_MIN if not np.isfinite(err) else max(SHRINK_MIN, SAFETY * err ** -ORDER_EXP)
-                if h < 1e-14 * max(1.0, T):
-                    bad = ~np.isfinite(y1)
-                    who = names[int(np.argmax(bad))] if bad.any() else "solver"
-                    raise RunFault(who, T, T / ts, "step size underflow: the circuit cannot "
-                                   "be integrated here")
+                h = StepControl.rejected(h, err)
+                if StepControl.too_small(h, self.T):
+                    self._underflow(K, out1)
                 continue
             self.stats["steps"] += 1
-            h_next = h * (GROW_MAX if err == 0 else
-                          min(GROW_MAX, max(SHRINK_MIN, SAFETY * err ** -ORDER_EXP)))
-            # interior point: surfaces, overloads and domains are checked at the middle of
-            # every step as well as at its end
-            xm = _dense(x, h, K, 0.5)
-            _, ym, auxm, rdm = circ.deriv(xm)
-            self.nfev += 1
-            theta_end = self._locate_surfaces(x, h, K, ym, auxm, rdm, y1, aux1, rd1)
-            crossed = theta_end is not None
-            if crossed:
-                x1 = _dense(x, h, K, theta_end)
-                f1, y1, aux1, rd1 = circ.deriv(x1)
-                tm = 0.5 * theta_end
-                ym = circ.signals(_dense(x, h, K, tm))[0]
-                self.nfev += 2
-            else:
-                theta_end, tm = 1.0, 0.5
-            self._check_domain(x, h, K, (tm, theta_end), (ym, y1))
-            self._refine_peaks(x, h, K, theta_end, ym, y1)
-            halt_theta = self._overloads(x, h, K, (tm, theta_end), (ym, y1))
-            if halt_theta is not None:
-                Tc = T + halt_theta * h
-                xh = _dense(x, h, K, halt_theta)
-                yh = circ.signals(xh)[0]
-                self._samples(x, h, K, Tc, yh)
-                keep = self.T_s[:self.k_next]
-                self.T_s, self.Y = keep, self.Y[:self.k_next]
-                if not len(keep) or keep[-1] < Tc:
-                    self.T_s = np.append(keep, Tc)
-                    self.Y = np.vstack([self.Y, yh])
-                self.T, self.x = Tc, xh
+            if not self.stiff_told and self.stiff.update(h, K, x1, x6):
+                self._stiffness()
+            h_next = self._accepted(h, err, K, x1, out1)
+            if h_next is None:
                 break
-            T1 = T + theta_end * h
-            self._samples(x, h, K, T1, y1)
-            self.T, self.x, self.f0, self.y_prev = T1, x1, f1, y1
-            if crossed:
-                self.stats["events"] += 1
-                self._flip()
-                self.f0, self.y_prev, _, _ = circ.deriv(self.x)
-                h_next = max(h_next, h)
             h = h_next
         return self._result()
 
+    def _underflow(self, K, out1):
+        """The step cannot shrink further: say why (an output running away, if one is)."""
+        self._runaway(self.T, out1[1])
+        self._runaway(self.T, self.y_prev)
+        raise self.fault("solver", self.T, "step size underflow: the circuit cannot be "
+                         "integrated here")
+
     def _result(self) -> RunResult:
-        model, ts = self.model, self.ts
-        for j in range(len(self.amps)):
-            if self.over[j] and not np.isnan(self.over_since[j]):
-                self.time_over[j] += self.T - self.over_since[j]
+        model, ts, L = self.model, self.ts, self.lamps
+        for j in np.flatnonzero(L.over):
+            forced = self.halted is not None and self.names[self.amps[j]] == self.halted[0]
+            L.close(j, self.T, force=forced)
+        if self.sliding is not None:
+            self._end_slide()
         overloads = []
-        for j in np.flatnonzero(~np.isnan(self.first_T)):
+        for j in np.flatnonzero(~np.isnan(L.first_T)):
             el = model.elements[self.names[self.amps[j]]]
             overloads.append(Overload(el.id, el.label.text if el.label else "",
-                                      float(self.first_T[j]), float(self.first_T[j] / ts),
+                                      float(L.first_T[j]), float(L.first_T[j] / ts),
                                       float(self.peaks[self.amps[j]]),
-                                      float(self.time_over[j] / ts)))
+                                      float(L.time_over[j] / ts)))
         overloads.sort(key=lambda o: o.first_T)
         self.stats["rhs_evaluations"] = self.nfev
-        T_s, Y = self.T_s, self.Y
-        if self.halted is None and self.k_next < len(T_s):
-            T_s, Y = T_s[:self.k_next], Y[:self.k_next]
-        return RunResult(model, T_s, Y, self.peaks, overloads, self.events, self.stats,
-                         self.halted)
+        self.samples.flush()
+        return RunResult(model, None, None, self.peaks, overloads, self.events, self.stats,
+                         self.halted, self.chatter, self.notes)
 
 
-def simulate(model, until_T=None) -> RunResult:
-    """Run a compiled model from its IC to until_T (computer seconds; default: its until)."""
-    return _Stepper(model, model.until_T if until_T is None else until_T).run()
+def simulate(model, sink: SampleSink | None = None, until_T: float | None = None,
+             progress=None) -> RunResult:
+    """Run a compiled model from its IC to until_T (computer seconds; default: its until).
+
+    Rows go to ``sink`` (see SampleSink) in chunks; without one they are kept in memory
+    and returned as RunResult.T / .Y, after checking that they fit. ``progress``, if
+    given, is called as progress(T, T_end, steps, wall_seconds) now and then.
+    """
+    T_end = model.until_T if until_T is None else until_T
+    memory = sink is None
+    if memory:
+        memory_check(model, T_end)
+        sink = MemorySink()
+    sink.start(model)
+    try:
+        with np.errstate(all="ignore"):
+            result = _Stepper(model, T_end, sink, progress).run()
+    finally:
+        sink.close()
+    if memory:
+        result.T, result.Y = sink.T, sink.Y
+    return result

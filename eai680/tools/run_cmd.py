@@ -7,6 +7,7 @@ from ..emulator import report
 from ..emulator.api import CLI_WORDS, Run, check, compile_patch
 from ..emulator.files import OutputSet
 from ..emulator.solver import simulate
+from .progress import RunProgress
 from ..errors import PatchErrors, UsageError
 from .common import (EXIT_BAD_INPUT, EXIT_OK, EXIT_OVERLOAD, add_case_arguments,
                      print_diagnostics)
@@ -57,7 +58,11 @@ def _run_into(out: OutputSet, args):
         if d.severity == "warning":
             print(d, file=sys.stderr)
     writer = report.TraceWriter(out.open(report.TRACE_FILE))
-    result = simulate(model)
+    progress = RunProgress()
+    try:
+        result = simulate(model, progress=progress)
+    finally:
+        progress.done()
     try:
         report.feed(writer, model, result.T, result.Y)
     except OSError as exc:

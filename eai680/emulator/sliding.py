@@ -1,0 +1,99 @@
+"""Sliding on a switching surface (Filippov): what a chattering comparator does on average.
+
+A comparator that drives a switch in its own loop with no hysteresis can reach a surface
+g = 0 where the field on each side pushes back toward it: under bit 0 dg/dT = d0 > 0,
+under bit 1 dg/dT = d1 < 0. A real comparator then chatters at the rate its finite
+switching time allows, and the integrators see the average. The emulator follows that
+average, Filippov's sliding solution: the right-hand side is the blend
+
+    f = (1 - a) f0 + a f1,   a = (d0 + PULL * g / h_max) / (d0 - d1),
+
+which keeps g at 0 (the small PULL term draws rounding drift back onto the surface). The
+outputs are blended the same way (a switch output reads as its average). Sliding ends
+where one side stops pushing back (d0 or -d1 reaches 0), located like any event; the
+trajectory leaves on that side. A real comparator switching every ``tau`` seconds would
+flip about 2 * duration / (tau (2 + r + 1/r)) times, r = d0 / -d1, with a ripple of about
+tau (d0 - d1) MU on g: the run reports these estimates with the episode.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+SLIDE_DIFF = 1e-5       # central-difference displacement for dg/dT, MU times max(1, |x|)
+SLIDE_MIN_RATE = 1e-6   # each side must push back with this fraction of the larger rate
+SLIDE_JUMP_TOL = 1e-9   # g may differ this much (MU, times max(1, |y|)) between the bits
+SLIDE_PULL = 1.0        # drift correction: g relaxes onto 0 over h_max / SLIDE_PULL
+
+
+def _rates(circ, j, x, v0, v1):
+    """dg_j/dT along v0 and along v1 at x (central differences, one batched call)."""
+    scale = SLIDE_DIFF * np.maximum(1.0, np.max(np.abs(x), axis=-1, keepdims=True))
+    out = []
+    pts = []
+    for v in (v0, v1):
+        size = np.max(np.abs(v), axis=-1, keepdims=True)
+        d = np.where(size > 0, scale / np.where(size > 0, size, 1.0), 0.0)
+        out.append(d)
+        pts += [x + d * v, x - d * v]
+    X = np.stack(pts)
+    _, y, aux, rd = circ.deriv(X.reshape(-1, X.shape[-1]))
+    g = circ.surface_values(y, aux, rd)[:, j].reshape(X.shape[:-1])
+    rates = []
+    for k, d in enumerate(out):
+        d = d[..., 0]
+        safe = np.where(d > 0, d, 1.0)
+        rates.append(np.where(d > 0, (g[2 * k] - g[2 * k + 1]) / (2 * safe), 0.0))
+    return rates
+
+
+def slides(circ0, circ1, j, x):
+    """(d0, d1) when surface j attracts from both sides at x, else None.
+
+    circ0 and circ1 are latched alike except bit j (False, True). Sliding needs g to be
+    continuous across its own switch (else the flip moves the surface: an algebraic
+    loop) and both sides pushing back: d0 > 0 > d1.
+    """
+    if circ0.off0[j] != circ0.off1[j]:
+        return None                        # hysteresis: ordinary located events
+    if not np.array_equal(circ0.resetting(), circ1.resetting()):
+        return None                        # a reset jumps the state: not a sliding flow
+    f0, y0, a0, r0 = circ0.deriv(x)
+    f1, y1, a1, r1 = circ1.deriv(x)
+    g0 = circ0.surface_values(y0, a0, r0)[j]
+    g1 = circ1.surface_values(y1, a1, r1)[j]
+    if not abs(g0 - g1) <= SLIDE_JUMP_TOL * max(1.0, float(np.max(np.abs(y0)))):
+        return None
+    d0, d1 = (float(r) for r in _rates(circ0, j, x, f0, f1))
+    big = max(abs(d0), abs(d1))
+    if big > 0 and d0 > SLIDE_MIN_RATE * big and -d1 > SLIDE_MIN_RATE * big:
+        return d0, d1
+    return None
+
+
+class Sliding:
+    """The blended right-hand side while surface j slides."""
+
+    def __init__(self, circ0, circ1, j, h_max):
+        self.c0, self.c1, self.j = circ0, circ1, j
+        self.pull = SLIDE_PULL / h_max
+
+    def _parts(self, x):
+        e0 = self.c0.deriv(x)
+        e1 = self.c1.deriv(x)
+        d0, d1 = _rates(self.c0, self.j, x, e0[0], e1[0])
+        return e0, e1, d0, d1
+
+    def deriv(self, x):
+        """(f, y, aux, rd) of the average flow on the surface (x may be batched)."""
+        (f0, y0, a0, r0), (f1, y1, a1, r1), d0, d1 = self._parts(x)
+        g = self.c0.surface_values(y0, a0, r0)[..., self.j]
+        den = d0 - d1
+        a = np.clip((d0 + self.pull * g) / np.where(den > 0, den, 1.0), 0.0, 1.0)
+        a = np.where(den > 0, a, np.where(d0 > 0, 1.0, 0.0))[..., None]
+        return (f0 + a * (f1 - f0), y0 + a * (y1 - y0), a0 + a * (a1 - a0),
+                r0 + a * (r1 - r0))
+
+    def exits(self, x):
+        """(d0, -d1): sliding lasts while both are > 0."""
+        _, _, d0, d1 = self._parts(x)
+        return np.stack((d0, -d1), axis=-1)
