@@ -177,3 +177,288 @@ A002 int in=-1 ic=A090 reset=!C01 label=[released/1]
     np.testing.assert_allclose(r.trace("held"), -T, rtol=0, atol=1e-12)
     expect = np.where(T < 0.33, -T, -0.33 + (T - 0.33))
     np.testing.assert_allclose(r.trace("released"), expect, rtol=0, atol=1e-12)
+
+
+# ------------------------------------------------------- chattering (sliding)
+CHATTER = """
+[machine]
+until = 3
+sample = 0.01
+[elements]
+A001 int in=S01 ic=-0.5 label=[x/1]
+C01 cmp a=A001
+P001 pot in=+1 k=0.5
+P002 pot in=-1 k=0.5
+S01 switch in=P001 alt=P002 ctl=C01
+"""  # x = 0.5 - 0.5 T until it reaches 0 at T = 1; then both sides push back onto x = 0
+
+
+def _cli_subprocess(args, timeout):
+    import subprocess
+    import sys
+    return subprocess.run([sys.executable, "-c", "import sys; from eai680.tools.cli import main; "
+                           "sys.exit(main(sys.argv[1:]))", *args], capture_output=True,
+                          text=True, timeout=timeout)
+
+
+def test_chattering_comparator_run_ends_and_says_so(tmp_path):
+    """The issue's reproducer: `eai680 run` ends at once (it hung for hours) and reports
+    the chattering comparator, where and how often. 60 s is ~50x an ordinary run here."""
+    path = _write(tmp_path, CHATTER)
+    done = _cli_subprocess(["run", path, "--out", str(tmp_path / "out")], timeout=60)
+    assert done.returncode == 0, done.stderr
+    line = next(ln for ln in done.stdout.splitlines() if ln.startswith("CHATTER"))
+    assert "C01 chattered from T=1 s (t=1 s) to T=3 s" in line
+    assert "about 1,000,000 times (switch_time 1e-06 s)" in line
+
+
+def test_chattering_trace_is_the_analytic_sliding_solution(tmp_path):
+    """Filippov: on x = 0 the switch output averages 0, so x stays at 0 (1e-9: the
+    solver's tolerance; a chattering trace would wander by its step). The estimate of a
+    real comparator's switching: period 4 tau for equal rates of 0.5 MU/s each side,
+    so 2 s / 2 us = 1e6 flips and a ripple of tau * (0.5 + 0.5) MU."""
+    r = eai680.run(_write(tmp_path, CHATTER))
+    T = r.T
+    np.testing.assert_allclose(r.trace("x"), np.maximum(0.5 - 0.5 * T, 0.0), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(r.mu("S01")[T > 1.01], 0.0, atol=1e-9)
+    (c,) = r.result.chatter
+    assert (c.element, c.surface) == ("C01", "logic")
+    assert c.T_start == pytest.approx(1.0, abs=1e-9) and c.T_end == 3.0
+    assert c.flips == pytest.approx(1e6, rel=1e-6)
+    assert c.ripple_MU == pytest.approx(1e-6, rel=1e-6)
+    assert r.result.stats["steps"] < 200
+
+
+def test_sliding_ends_where_one_side_stops_pushing(tmp_path):
+    """Under bit 0 the switch passes A003 = -0.5 + 0.25 T, so dx/dT = 0.5 - 0.25 T pushes
+    x back up only until T = 2: x slides on 0 for 1 < T < 2, then leaves below it as
+    x = -0.125 (T - 2)^2 (exact piecewise solution; 1e-9 = the solver's tolerance)."""
+    text = CHATTER.replace("alt=P002", "alt=A003") + (
+        "P003 pot in=+1 k=0.25\nA002 int in=P003\n"      # -0.25 T
+        "P004 pot in=+1 k=0.5\nA003 sum in=P004, A002\n")  # -(0.5 - 0.25 T)
+    r = eai680.run(_write(tmp_path, text))
+    T = r.T
+    expect = np.where(T < 1, 0.5 - 0.5 * T, np.where(T < 2, 0.0, -0.125 * (T - 2) ** 2))
+    np.testing.assert_allclose(r.trace("x"), expect, rtol=0, atol=1e-9)
+    (c,) = r.result.chatter
+    assert c.T_start == pytest.approx(1.0, abs=1e-9)
+    assert c.T_end == pytest.approx(2.0, abs=1e-7)   # where dx/dT under bit 0 reaches 0
+    assert r.events[-1][1:] == ("C01", "logic", False)
+
+
+def test_comparator_with_hysteresis_still_oscillates(tmp_path):
+    """Hysteresis is a real relaxation oscillation, not sliding: x runs between -h/2 and
+    +h/2 (h = 0.2) at 0.5 MU/s: the first flip at x = -0.1 (T = 1.2), then one every 0.4 s."""
+    r = eai680.run(_write(tmp_path, CHATTER.replace("C01 cmp a=A001", "C01 cmp a=A001 hyst=0.2")))
+    assert r.result.chatter == []
+    flips = [e[0] for e in r.events if e[1] == "C01"]
+    np.testing.assert_allclose(flips, 1.2 + 0.4 * np.arange(len(flips)), atol=1e-9)
+    assert len(flips) == 5
+
+
+# ------------------------------------------------------------- stiffness, budget
+STIFF = """
+[machine]
+until = {until}
+sample = 0.001
+[elements]
+A001 int in=-1 rate=0.1 label=[slow/1]
+A002 int in=A002, A001 rate=1e6 label=[fast/1]
+"""  # slow = 0.1 T; fast' = -1e6 (fast + slow): a mode of time constant 1e-6 s
+
+
+def test_stiff_circuit_is_refused_early_naming_the_fast_element(tmp_path):
+    """Finishing 10 s would take ~3e6 explicit steps (13 minutes before, then a bare
+    step-count fault): refused within a few steps, with the element, the time constants
+    and what to do. 60 s bounds a run that is told to stop after ~30 steps."""
+    done = _cli_subprocess(["run", _write(tmp_path, STIFF.format(until=10)), "--out",
+                            str(tmp_path / "o")], timeout=60)
+    assert done.returncode == 2
+    msg = done.stderr.strip()
+    assert msg.startswith("run fault: A002 at T=")
+    assert "time constant of 1e-06 s" in msg and "against a run of 10 s" in msg
+    assert "more than max_steps = 1,000,000" in msg and "rescale time" in msg
+
+
+def test_stiff_run_within_budget_is_right_and_noted(tmp_path):
+    """fast = -0.1 T + 1e-7 (1 - exp(-1e6 T)) (exact) within the default atol (1e-10 MU,
+    which the ~10 us of fast transient and ~600 steps on the stability boundary use up);
+    the run says it was stiff."""
+    r = eai680.run(_write(tmp_path, STIFF.format(until=0.002)))
+    T = r.T
+    np.testing.assert_allclose(r.trace("fast"), -0.1 * T + 1e-7 * (1 - np.exp(-1e6 * T)),
+                               rtol=0, atol=1e-10)
+    (note,) = r.result.notes
+    assert note.startswith("stiff circuit: A002 leads a mode with a time constant of 1e-06 s")
+
+
+def test_run_budget_of_steps_and_of_wall_time(tmp_path):
+    path = _write(tmp_path, OSC.format(until=200.0))
+    with pytest.raises(eai680.RunFault, match=r"more than max_steps = 50 steps \(it reached"):
+        eai680.run(path, set={"max_steps": 50})
+    with pytest.raises(eai680.RunFault, match=r"more than max_wall = 1e-06 s of wall time"):
+        eai680.run(path, set={"max_wall": 1e-6, "sample": 0.0005})
+
+
+def test_progress_is_reported_to_a_callback(tmp_path):
+    seen = []
+    eai680.run(_write(tmp_path, OSC.format(until=100.0)), set={"sample": 0.001},
+               progress=lambda *a: seen.append(a))
+    Ts = [s[0] for s in seen]
+    assert len(seen) >= 2 and Ts == sorted(Ts) and all(s[1] == 100.0 for s in seen)
+
+
+def test_progress_line_only_on_stderr_and_only_when_long():
+    import io
+
+    from eai680.tools.progress import RunProgress
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+    plain = io.StringIO()
+    p = RunProgress(plain)
+    p(1.0, 10.0, 100, 2.0)                   # a short run writes nothing
+    assert plain.getvalue() == ""
+    p(5.0, 10.0, 500, 6.0)
+    p(6.0, 10.0, 600, 7.0)                   # at most one line per PLAIN_EVERY seconds
+    assert plain.getvalue() == "progress: T = 5 of 10 s (50 %), 500 steps, 6 s\n"
+    tty = Tty()
+    p = RunProgress(tty)
+    p(2.0, 10.0, 200, 1.5)
+    p.done()
+    assert tty.getvalue() == ("\rprogress: T = 2 of 10 s (20 %), 200 steps, 2 s\x1b[K"
+                              "\r\x1b[K")
+
+
+# ------------------------------------------------ runaway outputs, no numpy warnings
+def test_unstable_circuit_reports_the_runaway_and_its_overload(cli, tmp_path):
+    """dx/dT = +x from 1e-3 MU: overloaded from T = ln(1000) = 6.9078 s; the run stops
+    where x passes 1e100 MU (T = ln(1e103)), named, with no numpy warning on stderr
+    (it used to leak three and then say "step size underflow")."""
+    text = """
+[machine]
+until = 1000
+sample = 0.1
+[elements]
+A001 int in=A002 ic=-0.001 label=[x/1]
+A002 sum in=A001
+"""
+    rc, out, err = cli("run", _write(tmp_path, text), "--out", tmp_path / "o")
+    assert rc == 2
+    assert err.startswith("run fault: A001 at T=23")
+    assert "ran away past 1e+100 MU" in err
+    assert "overloaded since T=6.90776 s" in err
+    assert "Warning" not in err and err.count("\n") == 1
+
+
+@pytest.mark.parametrize("extra, machine", [
+    ("A002 dz in=A001 width=1e308\n", ""), ("", "clip = 1e308\n")])
+def test_extreme_levels_run_without_numpy_warnings(tmp_path, extra, machine, recwarn):
+    """A dead zone 1e308 wide outputs 0; a clip level of 1e308 never clips."""
+    import warnings
+    text = f"[machine]\nuntil = 3\n{machine}[elements]\nA001 int in=-1 label=[x/1]\n" + extra
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        r = eai680.run(_write(tmp_path, text))
+    np.testing.assert_allclose(r.trace("x"), r.T, atol=1e-12)
+    if extra:
+        assert np.all(r.mu("A002") == 0.0)
+
+
+def test_overflowing_scale_is_a_fault_at_the_element_not_a_warning():
+    """s_Q = 1e-308 makes M03's feedback pot ~1e-309: its output overflows at T = 0."""
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(eai680.RunFault, match=r"^M03 at T=0 s .*not a finite number"):
+            eai680.run("patches/copying_system.patch", set={"s_Q": 1e-308}, until=0.01)
+
+
+# --------------------------------------------------------- overload tolerance
+RAMP_TO_FULL_SCALE = """
+[machine]
+until = 1/0.3
+sample = 0.01
+{machine}
+[elements]
+P001 pot in=-1 k=0.3
+A001 int in=P001 label=[x/1]
+"""  # 0.3 T reaches 1 MU at T = 1/0.3, computed as 1.0000000000000004
+
+
+def test_full_scale_is_not_an_overload(cli, tmp_path):
+    path = _write(tmp_path, RAMP_TO_FULL_SCALE.format(machine=""))
+    r = eai680.run(path)
+    assert r.peak("A001") > 1.0 and r.overloads == []
+    rc, out, _ = cli("run", path, "--strict", "--out", tmp_path / "o")
+    assert rc == 0 and "no overloads" in out
+
+
+def test_overload_tolerance_is_relative_and_settable(tmp_path):
+    """Past 1 + overload_tol the excursion counts, timed from the threshold crossing."""
+    r = eai680.run(_write(tmp_path, RAMP_TO_FULL_SCALE.format(machine="until = 3.4")))
+    (o,) = r.overloads
+    assert o.first_T == pytest.approx(1 / 0.3, abs=1e-12)
+    assert o.time_over == pytest.approx(3.4 - 1 / 0.3, abs=1e-12)
+    strict = eai680.run(_write(tmp_path, RAMP_TO_FULL_SCALE.format(machine="overload_tol = 0")))
+    assert [o.element for o in strict.overloads] == ["A001"]
+
+
+# ----------------------------------------------------------------- streaming
+class _Chunks:
+    def __init__(self):
+        self.calls = []
+
+    def start(self, model):
+        self.calls.append(("start", model.n_sig))
+
+    def write(self, T, Y):
+        self.calls.append(("write", T.copy(), Y.copy()))
+
+    def close(self):
+        self.calls.append(("close",))
+
+
+def test_sink_gets_every_row_once_in_order_in_bounded_chunks(tmp_path):
+    from eai680.emulator.solver import SINK_CHUNK_ROWS, simulate
+    model = eai680.compile_patch(_write(tmp_path, OSC.format(until=20.0)),
+                                 set={"sample": 0.002})
+    sink = _Chunks()
+    streamed = simulate(model, sink)
+    kept = simulate(model)
+    assert streamed.T is None and streamed.Y is None
+    assert sink.calls[0] == ("start", model.n_sig) and sink.calls[-1] == ("close",)
+    writes = sink.calls[1:-1]
+    assert len(writes) >= 3 and all(0 < len(w[1]) <= SINK_CHUNK_ROWS for w in writes)
+    T = np.concatenate([w[1] for w in writes])
+    np.testing.assert_array_equal(T, kept.T)
+    np.testing.assert_array_equal(np.concatenate([w[2] for w in writes]), kept.Y)
+    np.testing.assert_array_equal(streamed.peaks, kept.peaks)
+
+
+def test_sink_is_closed_with_the_rows_so_far_on_a_fault(tmp_path):
+    from eai680.emulator.solver import simulate
+    model = eai680.compile_patch(_write(tmp_path, OSC.format(until=200.0)),
+                                 set={"max_steps": 300})
+    sink = _Chunks()
+    with pytest.raises(eai680.RunFault):
+        simulate(model, sink)
+    assert sink.calls[-1] == ("close",)
+    T = np.concatenate([c[1] for c in sink.calls if c[0] == "write"])
+    assert len(T) > 100 and np.all(np.diff(T) > 0)
+
+
+def test_a_trace_too_big_for_memory_is_refused_before_the_run(cli, tmp_path):
+    """The issue's wide patch: until = 5, sample = 1e-6 and 1,200 labelled pots would be
+    5,000,001 rows x 1,203 columns (T and the 1,202 signals, "+1" included) = 44.8 GiB
+    (it died in numpy's allocation)."""
+    pots = "".join(f"P{i:03d} pot in=A001 k=0.5 label=[p{i}/1]\n" for i in range(1, 1000))
+    pots += "".join(f"P{i} pot in=A001 k=0.5 label=[p{i}/1]\n" for i in range(1000, 1201))
+    text = ("[machine]\nuntil = 5\nsample = 0.000001\n[elements]\n"
+            "A001 int in=-1 label=[x/1]\n" + pots)
+    path = _write(tmp_path, text)
+    with pytest.raises(eai680.UsageError, match=r"5,000,001 rows x 1,203 columns = 44\.8 GiB"):
+        eai680.run(path)
+    rc, out, err = cli("run", path, "--out", tmp_path / "o")
+    assert rc == 2 and err.startswith("error: the trace would hold 5,000,001 rows") and out == ""

@@ -164,11 +164,16 @@ class _Samples:
 
     def __init__(self, sample_T, T_end, n_sig, sink):
         self.dT, self.T_end = sample_T, T_end
-        self.n = int(np.floor(T_end / sample_T + 1e-9)) + 1
-        self.extra = T_end - (self.n - 1) * sample_T > 1e-9 * sample_T  # a row at the end
+        self.n, self.extra = self.schedule(sample_T, T_end)
         self.sink, self.n_sig = sink, n_sig
         self.k = 0
         self._new_chunk()
+
+    @staticmethod
+    def schedule(sample_T, T_end):
+        """(rows on the k * sample_T grid, whether one more row sits at T_end)."""
+        n = int(np.floor(T_end / sample_T + 1e-9)) + 1
+        return n, T_end - (n - 1) * sample_T > 1e-9 * sample_T
 
     @property
     def rows(self):
@@ -214,7 +219,8 @@ class _Samples:
 
 def memory_check(model, T_end):
     """Refuse, before the run, a trace that would not fit in memory."""
-    n = int(np.floor(T_end / model.sample_T + 1e-9)) + 2
+    n, extra = _Samples.schedule(model.sample_T, T_end)
+    n += int(extra)
     cols = model.n_sig + 1
     need = n * cols * 8.0
     if need > MEMORY_TRACE_BYTES:
@@ -679,7 +685,8 @@ class _Stepper:
                f"of the run, replace the loop through {fast} by its static value")
         self.notes.append(msg)
         if self.stats["steps"] + self.stats["rejected"] + need > self.max_steps:
-            raise self.fault(fast, self.T, msg + f" (budget max_steps = {self.max_steps:g})")
+            over = f"{need:,.0f} steps, more than max_steps = {self.max_steps:,.0f}."
+            raise self.fault(fast, self.T, msg.replace(f"{need:,.0f} steps.", over))
 
     # ----------------------------------------------------------------- loop
     def _accepted(self, h, err, K, x1, out1):
@@ -770,7 +777,6 @@ class _Stepper:
                                       float(L.time_over[j] / ts)))
         overloads.sort(key=lambda o: o.first_T)
         self.stats["rhs_evaluations"] = self.nfev
-        self.samples.flush()
         return RunResult(model, None, None, self.peaks, overloads, self.events, self.stats,
                          self.halted, self.chatter, self.notes)
 
@@ -789,10 +795,14 @@ def simulate(model, sink: SampleSink | None = None, until_T: float | None = None
         memory_check(model, T_end)
         sink = MemorySink()
     sink.start(model)
+    stepper = None
     try:
         with np.errstate(all="ignore"):
-            result = _Stepper(model, T_end, sink, progress).run()
+            stepper = _Stepper(model, T_end, sink, progress)
+            result = stepper.run()
     finally:
+        if stepper is not None:
+            stepper.samples.flush()     # (on a fault: the rows so far)
         sink.close()
     if memory:
         result.T, result.Y = sink.T, sink.Y
