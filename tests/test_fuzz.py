@@ -146,6 +146,20 @@ NUM = st.sampled_from(["0", "0.1", "0.5", "1", "-0.3", "a", "b", "0.25*a", "0.00
 SETTING = st.sampled_from(["0.1", "0.5", "0.9", "1", "a", "0.25*a", "0.005", "0", "1.5"])
 
 
+# Runs are bounded by a stated budget, so that a circuit the solver cannot finish (stiff,
+# chattering with a tiny hysteresis) ends in a RunFault within a fraction of a second.
+FUZZ_MAX_STEPS = 500
+STIFF_RATE = st.sampled_from(["1e4", "1e6", "1e9", "1e15"])
+EXTREME_SETTINGS = [
+    ("rtol", ["1e-3", "1e-12", "0.5"]), ("atol", ["1e-300", "1", "1e-15"]),
+    ("max_step", ["1e-3", "1e300", "1e-300"]), ("clip", ["1.1", "1e308", "1e-300"]),
+    ("overload", ["1e-300", "1e308", "1"]), ("hysteresis", ["1e-300", "0.01", "1e308"]),
+    ("time_scale", ["1e-6", "1e6", "1e-300", "1e300"]), ("sample", ["1e-3", "1e300", "2"]),
+    ("pot_resolution", ["0.0001", "1e-300", "0.5"]), ("overload_tol", ["0", "0.1"]),
+    ("switch_time", ["1e-300", "1"]), ("halt", ["1"]), ("sqrt_negative", ["1"]),
+]
+
+
 @st.composite
 def circuit(draw, unknown_sources=False):
     ids = [i for i in CIRCUIT_IDS if draw(st.booleans())] or ["A001"]
@@ -159,8 +173,11 @@ def circuit(draw, unknown_sources=False):
         ids.append("C09")               # so that ctl=, hold= and reset= usually resolve
         kinds["C09"] = KINDS["cmp"]
     ints = [i for i in ids if kinds[i].keyword == "int"]
-    lines = ["[machine]", "until = 2", "sample = 0.1", "[parameters]", "a = 0.5",
-             "b = -0.2", "[elements]"]
+    lines = ["[machine]", "until = 2", "sample = 0.1", f"max_steps = {FUZZ_MAX_STEPS}"]
+    for name, values in EXTREME_SETTINGS:   # now and then a setting at an extreme
+        if not draw(st.integers(0, 7)):
+            lines.append(f"{name} = {draw(st.sampled_from(values))}")
+    lines += ["[parameters]", "a = 0.5", "b = -0.2", "[elements]"]
     for n, i in enumerate(ids):
         earlier = [j for j in ids[:n] if kinds[j].analog_output]
         pool = ["+1", "-1"] + ints + earlier + (["A099"] if unknown_sources else [])
@@ -193,6 +210,17 @@ def circuit(draw, unknown_sources=False):
             if f.required or draw(st.integers(0, 5)) < (1 if f.name == "fb" else 2):
                 parts.append(f"{f.name}={draw(value(f))}")
         lines.append(" ".join(parts))
+    if ints and not draw(st.integers(0, 3)):        # a bang-bang loop (it may chatter)
+        other = draw(st.sampled_from(ints))
+        watch = draw(st.sampled_from(["A011", "A011", other]))
+        extra = draw(st.sampled_from(["", "", f", {other}", ", A011:10"]))
+        lines += [f"C11 cmp a={watch} hyst={draw(st.sampled_from(['0', '0', '1e-9', '0.01']))}",
+                  f"P011 pot in=+1 k={draw(SETTING)}", f"P012 pot in=-1 k={draw(SETTING)}",
+                  "S11 switch in=P011 alt=P012 ctl=C11",
+                  f"A011 int in=S11{extra} ic=-0.5 label=[w/1]"]
+    if ints and not draw(st.integers(0, 3)):        # a stiff integrator beside the others
+        slow = draw(st.sampled_from(ints))
+        lines.append(f"A013 int in=A013, {slow} rate={draw(STIFF_RATE)} label=[f/1]")
     return "\n".join(lines) + "\n"
 
 

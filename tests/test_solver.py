@@ -294,8 +294,10 @@ def test_stiff_run_within_budget_is_right_and_noted(tmp_path):
 
 def test_run_budget_of_steps_and_of_wall_time(tmp_path):
     path = _write(tmp_path, OSC.format(until=200.0))
-    with pytest.raises(eai680.RunFault, match=r"more than max_steps = 50 steps \(it reached"):
-        eai680.run(path, set={"max_steps": 50})
+    with pytest.raises(eai680.RunFault, match=r"more than max_steps = 450 steps and events \(it reached"):
+        eai680.run(path, set={"max_steps": 450})      # (max_step 0.5 s: at least 400 steps)
+    with pytest.raises(eai680.RunFault, match=r"max_step = 0.5 s: the run needs at least 400 steps"):
+        eai680.run(path, set={"max_steps": 399})
     with pytest.raises(eai680.RunFault, match=r"more than max_wall = 1e-06 s of wall time"):
         eai680.run(path, set={"max_wall": 1e-6, "sample": 0.0005})
 

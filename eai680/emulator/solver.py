@@ -41,8 +41,9 @@ sliding.py):
    chunks of at most SINK_CHUNK_ROWS, in time order, each exactly once. Without a sink
    the rows are kept in memory, after checking before the run that they fit
    (MEMORY_TRACE_BYTES).
-8. Budget. A run stops with a fault beyond the machine's max_steps steps or max_wall
-   seconds of wall time. Stiffness (steps held by stability, not accuracy) is detected
+8. Budget. A run stops with a fault beyond the machine's max_steps steps (accepted,
+   rejected and located events) or max_wall seconds of wall time, and at once when
+   max_step leaves it more steps to take than that. Stiffness (steps held by stability, not accuracy) is detected
    after a few steps; the fault or note names the fast element, the time constants and
    what to do. A progress callback, if given, is called every PROGRESS_STEPS steps.
 """
@@ -57,7 +58,7 @@ import numpy as np
 
 from ..errors import RunFault, UsageError
 from .circuit import Circuit
-from .dopri import (STABILITY_LIMIT, StepControl, StiffnessTest, _B, _C, _E, _P, dense,
+from .dopri import (STABILITY_LIMIT, UNDERFLOW, StepControl, StiffnessTest, _B, _C, _E, _P, dense,
                     dense_many, dp_step, jacobian)
 from .sliding import Sliding, slides
 
@@ -262,6 +263,11 @@ def _locate(fun, bit_old):
                 fb *= 0.5
             side = -1
     return b
+
+
+def _count(n):
+    """A count for a message: 3,030,275, or 6.06e+20 past a billion."""
+    return f"{n:,.0f}" if n < 1e9 else f"{n:.3g}"
 
 
 def _mismatch(bits, g):
@@ -635,10 +641,10 @@ class _Stepper:
     # --------------------------------------------------------------- budget
     def _budget(self):
         st = self.stats
-        n = st["steps"] + st["rejected"]
+        n = st["steps"] + st["rejected"] + st["events"]   # (an event costs about a step)
         if n > self.max_steps:
             raise self.fault("solver", self.T, f"the run needs more than max_steps = "
-                             f"{self.max_steps:g} steps (it reached T={self.T:.6g} s of "
+                             f"{self.max_steps:g} steps and events (it reached T={self.T:.6g} s of "
                              f"{self.T_end:.6g} s){self._why_slow()}")
         if n % PROGRESS_STEPS == 0:
             wall = time.monotonic() - self.t0
@@ -665,6 +671,14 @@ class _Stepper:
         """Called once the step is held by stability: name the fast mode; refuse the run
         if finishing it would exceed the step budget."""
         self.stiff_told = True
+        fast, need, msg = self._stiff_mode()
+        self.notes.append(msg)
+        if self.stats["steps"] + self.stats["rejected"] + need > self.max_steps:
+            over = f"{_count(need)} steps, more than max_steps = {_count(self.max_steps)}."
+            raise self.fault(fast, self.T, msg.replace(f"{_count(need)} steps.", over))
+
+    def _stiff_mode(self):
+        """(element, steps the rest of the run needs, message) of the fastest mode."""
         J = jacobian(self.rhs, self.x)
         self.nfev += 2 * len(self.x)
         lam, vec = np.linalg.eig(J)
@@ -679,14 +693,11 @@ class _Stepper:
         msg = (f"stiff circuit: {fast} leads a mode with a time constant of {tau_f:.3g} s of "
                f"computer time (t: {tau_f / self.ts:.3g} s) against {against}, so stability "
                f"holds each explicit step near {STABILITY_LIMIT * tau_f:.2g} s and the rest "
-               f"of the run needs about {need:,.0f} steps. The real machine's integrators "
+               f"of the run needs about {_count(need)} steps. The real machine's integrators "
                "ran at x1 and x10 (faster only for repetitive operation): rescale time so "
                f"that this mode runs at such a rate, or, if it settles at once on the scale "
                f"of the run, replace the loop through {fast} by its static value")
-        self.notes.append(msg)
-        if self.stats["steps"] + self.stats["rejected"] + need > self.max_steps:
-            over = f"{need:,.0f} steps, more than max_steps = {self.max_steps:,.0f}."
-            raise self.fault(fast, self.T, msg.replace(f"{need:,.0f} steps.", over))
+        return fast, need, msg
 
     # ----------------------------------------------------------------- loop
     def _accepted(self, h, err, K, x1, out1):
@@ -732,6 +743,11 @@ class _Stepper:
 
     def run(self) -> RunResult:
         T_end = 0.0 if self.halted else self.T_end
+        least = T_end / self.max_step
+        if least > self.max_steps:
+            raise self.fault("solver", 0.0, f"max_step = {self.max_step:.3g} s: the run needs "
+                             f"at least {_count(least)} steps, more than max_steps = "
+                             f"{_count(self.max_steps)}")
         h = self.ctl.first(self.x, self.f0, T_end, self.model.sample_T)
         while self.T < T_end * (1 - 1e-15) and self.halted is None:
             self._budget()
@@ -758,6 +774,10 @@ class _Stepper:
         """The step cannot shrink further: say why (an output running away, if one is)."""
         self._runaway(self.T, out1[1])
         self._runaway(self.T, self.y_prev)
+        if len(self.x):
+            fast, need, msg = self._stiff_mode()
+            if need > (self.T_end - self.T) / (UNDERFLOW * max(1.0, self.T)):
+                raise self.fault(fast, self.T, msg)   # a mode too fast to step over at all
         raise self.fault("solver", self.T, "step size underflow: the circuit cannot be "
                          "integrated here")
 
