@@ -442,7 +442,7 @@ def test_sink_gets_every_row_once_in_order_in_bounded_chunks(tmp_path):
 def test_sink_is_closed_with_the_rows_so_far_on_a_fault(tmp_path):
     from eai680.emulator.solver import simulate
     model = eai680.compile_patch(_write(tmp_path, OSC.format(until=200.0)),
-                                 set={"max_steps": 300})
+                                 set={"max_steps": 450})
     sink = _Chunks()
     with pytest.raises(eai680.RunFault):
         simulate(model, sink)
