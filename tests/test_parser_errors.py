@@ -41,7 +41,7 @@ PARSE_ERRORS = [
     ("unknown-machine-key", "[machine]\n speed = 2\n", 2, 2, "unknown machine setting 'speed' "
      "(expected one of time_scale, until, sample, overload, clip, halt, reference_volts, "
      "pot_resolution, gains, inputs_per_gain, rtol, atol, max_step, sqrt_negative, "
-     "hysteresis, default_case)"),
+     "hysteresis, overload_tol, switch_time, max_steps, max_wall, default_case)"),
     ("parameter-twice", "[parameters]\na = 1\n\na = 2\n", 4, 1,
      "parameter 'a' defined twice (first at line 2)"),
     ("case-sets-twice", "[parameters]\na = 1\n[case c]\na = 2\na = 3\n", 5, 1,
