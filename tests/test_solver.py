@@ -304,10 +304,10 @@ def test_run_budget_of_steps_and_of_wall_time(tmp_path):
 
 def test_progress_is_reported_to_a_callback(tmp_path):
     seen = []
-    eai680.run(_write(tmp_path, OSC.format(until=100.0)), set={"sample": 0.001},
-               progress=lambda *a: seen.append(a))
+    eai680.run(_write(tmp_path, OSC.format(until=30.0)), set={"max_step": 0.02},
+               progress=lambda *a: seen.append(a))      # >= 1,500 steps: 3 calls or more
     Ts = [s[0] for s in seen]
-    assert len(seen) >= 2 and Ts == sorted(Ts) and all(s[1] == 100.0 for s in seen)
+    assert len(seen) >= 3 and Ts == sorted(Ts) and all(s[1] == 30.0 for s in seen)
 
 
 def test_progress_line_only_on_stderr_and_only_when_long():
