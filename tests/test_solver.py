@@ -341,12 +341,13 @@ def test_unstable_circuit_reports_the_runaway_and_its_overload(cli, tmp_path):
     text = """
 [machine]
 until = 1000
-sample = 0.1
+sample = 1
 [elements]
 A001 int in=A002 ic=-0.001 label=[x/1]
 A002 sum in=A001
 """
     rc, out, err = cli("run", _write(tmp_path, text), "--out", tmp_path / "o")
+    err = "".join(ln for ln in err.splitlines(True) if not ln.startswith("progress: "))
     assert rc == 2
     assert err.startswith("run fault: A001 at T=23")
     assert "ran away past 1e+100 MU" in err

@@ -142,7 +142,10 @@ class StiffnessTest:
         return self.stiff >= STIFF_STEPS
 
 
-def jacobian(deriv, x, rel=1e-7):
+JAC_REL = 1e-7         # central-difference step of the Jacobian, relative to max(1, |x|)
+
+
+def jacobian(deriv, x, rel=JAC_REL):
     """Central-difference Jacobian of deriv(x)[0], all columns in one batched call."""
     n = len(x)
     d = rel * np.maximum(1.0, np.abs(x))

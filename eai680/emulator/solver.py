@@ -76,6 +76,9 @@ PEAK_ITERATIONS = 40     # brackets the peak's time to 0.618**40 ~ 4e-9 of the s
 MAX_STEP_SAMPLES = 10    # default largest step: this many sample intervals (max_step = 0)
 RUNAWAY_MU = 1e100       # an output past this has run away (the arithmetic stays finite)
 SAMPLE_RTOL = 1e-14      # a sample this close (relative) to a step's end is that end
+GRID_TOL = 1e-9          # sample intervals: an until this close to a grid point ends on it
+END_RTOL = 1e-15         # the run is done within this fraction of its end
+STIFF_ZERO = 1e-12       # modes this much slower than the fastest count as zero (integrators)
 SINK_CHUNK_ROWS = 4096   # rows handed to a sink at a time
 MEMORY_TRACE_BYTES = 2 ** 30  # a trace kept in memory (no sink) may take this much
 PROGRESS_STEPS = 500     # steps between progress calls and wall-time checks
@@ -173,8 +176,8 @@ class _Samples:
     @staticmethod
     def schedule(sample_T, T_end):
         """(rows on the k * sample_T grid, whether one more row sits at T_end)."""
-        n = int(np.floor(T_end / sample_T + 1e-9)) + 1
-        return n, T_end - (n - 1) * sample_T > 1e-9 * sample_T
+        n = int(np.floor(T_end / sample_T + GRID_TOL)) + 1
+        return n, T_end - (n - 1) * sample_T > GRID_TOL * sample_T
 
     @property
     def rows(self):
@@ -191,7 +194,7 @@ class _Samples:
     def due(self, T1, limit):
         """Sample times up to T1 (at most ``limit`` of them), from the next one on."""
         hi = min(self.rows, self.k + limit)
-        last = T1 * (1 + SAMPLE_RTOL) + 1e-300
+        last = T1 * (1 + SAMPLE_RTOL) + np.finfo(float).tiny
         if self.k >= hi or self.time(self.k) > last:
             return _NONE
         ks = np.arange(self.k, min(hi, self.n))
@@ -223,7 +226,7 @@ def memory_check(model, T_end):
     n, extra = _Samples.schedule(model.sample_T, T_end)
     n += int(extra)
     cols = model.n_sig + 1
-    need = n * cols * 8.0
+    need = n * cols * np.dtype(float).itemsize
     if need > MEMORY_TRACE_BYTES:
         raise UsageError(f"the trace would hold {n:,} rows x {cols:,} columns = "
                          f"{need / 2 ** 30:.3g} GiB, more than the "
@@ -686,7 +689,7 @@ class _Stepper:
         k = int(np.argmax(mag))
         fast = self.model.integrators[int(np.argmax(np.abs(vec[:, k])))].id
         tau_f = 1.0 / mag[k]
-        slow = mag[(mag > mag[k] * 1e-12) & (mag < mag[k])]
+        slow = mag[(mag > mag[k] * STIFF_ZERO) & (mag < mag[k])]
         against = (f"a slowest mode of {1.0 / slow.min():.3g} s" if len(slow)
                    else f"a run of {self.T_end:.3g} s")
         need = (self.T_end - self.T) * mag[k] / STABILITY_LIMIT
@@ -749,7 +752,7 @@ class _Stepper:
                              f"at least {_count(least)} steps, more than max_steps = "
                              f"{_count(self.max_steps)}")
         h = self.ctl.first(self.x, self.f0, T_end, self.model.sample_T)
-        while self.T < T_end * (1 - 1e-15) and self.halted is None:
+        while self.T < T_end * (1 - END_RTOL) and self.halted is None:
             self._budget()
             h = min(h, self.max_step, T_end - self.T)
             x1, K, out1, x6 = dp_step(self.rhs, self.x, self.f0, h)
