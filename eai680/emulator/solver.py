@@ -474,7 +474,8 @@ class _Stepper:
                     starts[j] = tc
                 else:
                     L.close(j, self.T + tc * h)
-            L.peak = np.where(L.over, np.maximum(L.peak, a), L.peak)
+            if L.over.any():
+                L.peak = np.where(L.over, np.maximum(L.peak, a), L.peak)
             if self.halt:
                 hit = np.flatnonzero(L.counting())
                 if len(hit):
