@@ -356,9 +356,10 @@ A002 sum in=A001
 
 
 @pytest.mark.parametrize("extra, machine", [
-    ("A002 dz in=A001 width=1e308\n", ""), ("", "clip = 1e308\n")])
+    ("A002 dz in=A001 width=1e308\n", ""), ("", "clip = 1000\n")])
 def test_extreme_levels_run_without_numpy_warnings(tmp_path, extra, machine, recwarn):
-    """A dead zone 1e308 wide outputs 0; a clip level of 1e308 never clips."""
+    """A dead zone 1e308 wide outputs 0; the largest clip level (1000 MU; 1e308 is now
+    refused by its range) never clips here."""
     import warnings
     text = f"[machine]\nuntil = 3\n{machine}[elements]\nA001 int in=-1 label=[x/1]\n" + extra
     with warnings.catch_warnings():
