@@ -478,4 +478,5 @@ def test_random_set_values_give_one_line_reasons(name, value):
             assert "Traceback" not in err
             if rc == 2:
                 assert all(LOCATED.match(ln) or re.match(r"^\d+ errors?$", ln)
-                           or ln.startswith("error: ") for ln in err.splitlines() if ln), err
+                           or ln.startswith("error: ") or ln.startswith("run fault: ")
+                           for ln in err.splitlines() if ln), err   # (max_steps=1: a fault)
