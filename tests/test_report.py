@@ -276,3 +276,21 @@ def test_out_that_is_a_file_is_refused_in_one_line(cli, patches_dir, tmp_path):
     assert (rc, stdout) == (2, "")
     assert err == f"error: {f}: not a folder, cannot write trace.csv in it\n"
     assert f.read_text() == "mine\n"
+
+
+def test_cli_run_streams_the_trace_instead_of_keeping_it(cli, tmp_path, monkeypatch):
+    """eai680 run hands rows to the trace writer as the run goes: the in-memory sink (and
+    its rows x columns cap) is never used, and the file is the same as an in-memory run's."""
+    from eai680.emulator import api, solver
+
+    patch = "patches/first_order_decay.patch"
+    ref = report.trace_csv(api.run(patch))
+
+    class NoMemory:
+        def __init__(self):
+            raise AssertionError("eai680 run kept the trace in memory")
+
+    monkeypatch.setattr(solver, "MemorySink", NoMemory)
+    rc, out, err = cli("run", patch, "--out", tmp_path)
+    assert rc == 0, err
+    assert (tmp_path / "trace.csv").read_text() == ref

@@ -167,14 +167,16 @@ class Run:
 
 
 def run(patch, case: str | None = None, set=None, until: float | None = None, *,
-        words: dict = API_WORDS, progress=None) -> Run:
+        words: dict = API_WORDS, progress=None, sink=None) -> Run:
     """Compile and run ``patch`` (a Patch, a path, or a CompiledModel); return a Run.
 
     ``case``, ``set`` and ``until`` are as for compile_patch. A CompiledModel is already
     fixed to one case and its settings, so it is run as it is: giving it ``case``,
     ``set`` or ``until`` is refused (compile the Patch again for each variant instead).
     ``progress``, if given, is called now and then as progress(T, T_end, steps,
-    wall_seconds) during the run.
+    wall_seconds) during the run. ``sink``, if given, receives the sampled rows as the
+    run goes (solver.SampleSink: start, write, close); the Run then holds no trace
+    arrays (its peaks, overloads and events as always).
     """
     if isinstance(patch, CompiledModel):
         given = [n for n, v in (("case", case), ("set", set), ("until", until))
@@ -183,5 +185,6 @@ def run(patch, case: str | None = None, set=None, until: float | None = None, *,
             raise UsageError(f"run(model, {'=..., '.join(given)}=...): a compiled model is "
                              "fixed to one case and its settings and would ignore them; pass "
                              "the patch (a Patch or a path) to run a variant")
-        return Run(simulate(patch, progress=progress))
-    return Run(simulate(compile_patch(patch, case, set, until, words=words), progress=progress))
+        return Run(simulate(patch, sink=sink, progress=progress))
+    model = compile_patch(patch, case, set, until, words=words)
+    return Run(simulate(model, sink=sink, progress=progress))

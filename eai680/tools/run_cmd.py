@@ -4,9 +4,8 @@ from __future__ import annotations
 import sys
 
 from ..emulator import report
-from ..emulator.api import CLI_WORDS, Run, check, compile_patch
+from ..emulator.api import CLI_WORDS, check, compile_patch, run
 from ..emulator.files import OutputSet
-from ..emulator.solver import simulate
 from .progress import RunProgress
 from ..errors import PatchErrors, UsageError
 from .common import (EXIT_BAD_INPUT, EXIT_OK, EXIT_OVERLOAD, add_case_arguments,
@@ -60,15 +59,12 @@ def _run_into(out: OutputSet, args):
     writer = report.TraceWriter(out.open(report.TRACE_FILE))
     progress = RunProgress()
     try:
-        result = simulate(model, progress=progress)
-    finally:
-        progress.done()
-    try:
-        report.feed(writer, model, result.T, result.Y)
+        r = run(model, sink=writer, progress=progress)
     except OSError as exc:
         raise UsageError(f"{out.path(report.TRACE_FILE)}: cannot write: "
                          f"{exc.strerror or exc}") from None
-    r = Run(result)
+    finally:
+        progress.done()
     out.write(report.UNITS_FILE, report.units_csv(writer.layout))
     out.write(report.OVERLOADS_FILE, report.overloads_csv(r))
     return r, writer.stats, out.commit()
