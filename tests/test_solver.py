@@ -1,6 +1,8 @@
 """The stepper and the compiled evaluation: order, dense output, located events, batches."""
 from __future__ import annotations
 
+import shutil
+
 import numpy as np
 import pytest
 
@@ -453,7 +455,7 @@ def test_sink_is_closed_with_the_rows_so_far_on_a_fault(tmp_path):
     assert len(T) > 100 and np.all(np.diff(T) > 0)
 
 
-def test_a_trace_too_big_for_memory_is_refused_before_the_run(cli, tmp_path):
+def test_a_trace_too_big_for_memory_is_refused_before_the_run(cli, tmp_path, monkeypatch):
     """The issue's wide patch: until = 5, sample = 1e-6 and 1,200 labelled pots would be
     5,000,001 rows x 1,203 columns (T and the 1,202 signals, "+1" included) = 44.8 GiB
     (it died in numpy's allocation)."""
@@ -464,5 +466,12 @@ def test_a_trace_too_big_for_memory_is_refused_before_the_run(cli, tmp_path):
     path = _write(tmp_path, text)
     with pytest.raises(eai680.UsageError, match=r"5,000,001 rows x 1,203 columns = 44\.8 GiB"):
         eai680.run(path)
+    # the CLI streams the trace to disk instead: refused before the run when trace.csv
+    # would not fit (T, t, the 1,201 labels and the 1,201 signals: 2,404 columns)
+    free = 100e9
+    monkeypatch.setattr(shutil, "disk_usage", lambda d: shutil._ntuple_diskusage(free, 0, free))
     rc, out, err = cli("run", path, "--out", tmp_path / "o")
-    assert rc == 2 and err.startswith("error: the trace would hold 5,000,001 rows") and out == ""
+    assert rc == 2 and out == "", err
+    assert err.startswith("error: trace.csv would take about 144 GB (5,000,001 rows x 2,404 "
+                          "columns), more than the 100 GB free"), err
+    assert not (tmp_path / "o" / "trace.csv").exists()

@@ -11,11 +11,15 @@ from __future__ import annotations
 
 import csv
 import io
+import os
 import re
+import shutil
 
 import numpy as np
 
+from ..errors import UsageError
 from .patchfile import NAME_RE
+from .solver import trace_rows
 
 TRACE_FILE = "trace.csv"
 UNITS_FILE = "trace.units.csv"
@@ -53,6 +57,29 @@ def label_unit(model, scale_text: str) -> str:
         return ""
     m = _UNIT_COMMENT.match(a.comment.strip())
     return m.group(1) if m else ""
+
+
+#: bytes a trace value takes on average, for the disk check before a run: TRACE_FORMAT
+#: of a fraction of full scale with its separator ("-0.1234567891," is 14, "0," is 2)
+TYPICAL_VALUE_BYTES = 12
+
+
+def disk_check(model, directory) -> None:
+    """Refuse, before the run, a trace.csv that would not fit on the disk holding
+    ``directory``: about rows x columns x TYPICAL_VALUE_BYTES bytes."""
+    rows, cols = trace_rows(model), len(TraceLayout(model).names)
+    need = rows * cols * TYPICAL_VALUE_BYTES
+    where = os.path.abspath(directory)
+    while not os.path.isdir(where) and os.path.dirname(where) != where:
+        where = os.path.dirname(where)     # the folder is made later: ask its disk
+    try:
+        free = shutil.disk_usage(where).free
+    except OSError:
+        return                             # nothing to measure: the writes will say
+    if need > free:
+        raise UsageError(f"trace.csv would take about {need / 1e9:.3g} GB ({rows:,} rows x "
+                         f"{cols:,} columns), more than the {free / 1e9:.3g} GB free in "
+                         f"{directory}: raise sample or shorten until")
 
 
 class TraceLayout:

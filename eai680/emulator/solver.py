@@ -62,7 +62,7 @@ from .dopri import (STABILITY_LIMIT, UNDERFLOW, StepControl, StiffnessTest, _B, 
                     dense_many, dp_step, jacobian)
 from .sliding import Sliding, slides
 
-__all__ = ["simulate", "RunResult", "Overload", "Chatter", "SampleSink", "MemorySink",
+__all__ = ["simulate", "RunResult", "Overload", "Chatter", "SampleSink", "MemorySink", "trace_rows",
            "_B", "_C", "_E", "_P", "_dense"]
 _dense = dense  # the name the tests know
 
@@ -221,10 +221,15 @@ class _Samples:
             self._new_chunk()
 
 
+def trace_rows(model, T_end=None) -> int:
+    """How many rows a run to T_end (computer seconds; default: the model's until) samples."""
+    n, extra = _Samples.schedule(model.sample_T, model.until_T if T_end is None else T_end)
+    return n + int(extra)
+
+
 def memory_check(model, T_end):
     """Refuse, before the run, a trace that would not fit in memory."""
-    n, extra = _Samples.schedule(model.sample_T, T_end)
-    n += int(extra)
+    n = trace_rows(model, T_end)
     cols = model.n_sig + 1
     need = n * cols * np.dtype(float).itemsize
     if need > MEMORY_TRACE_BYTES:

@@ -1,6 +1,7 @@
 """eai680 run / eai680 check."""
 from __future__ import annotations
 
+import os
 import sys
 
 from ..emulator import report
@@ -56,6 +57,7 @@ def _run_into(out: OutputSet, args):
     for d in model.diagnostics:
         if d.severity == "warning":
             print(d, file=sys.stderr)
+    report.disk_check(model, os.path.dirname(out.path(report.TRACE_FILE)) or ".")
     writer = report.TraceWriter(out.open(report.TRACE_FILE))
     progress = RunProgress()
     try:
