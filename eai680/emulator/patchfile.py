@@ -20,7 +20,7 @@ import re
 from dataclasses import dataclass, field
 
 from ..blocks import KINDS
-from ..blocks.base import ID_RE, Conn, FieldParseError, parse_field
+from ..blocks.base import ID_RE, Conn, FieldParseError, LogicRef, parse_field
 from ..errors import Diagnostic, PatchErrors, UsageError
 from . import settings
 from ..expr import CONSTANTS, Expr, ExprError, parse_expr
@@ -116,6 +116,22 @@ class Equation:
     comment: str = ""
 
 
+@dataclass(frozen=True)
+class Wire:
+    """One connection: ``src`` (an element id or a reference such as -1) into ``dst.port``.
+
+    ``index`` counts the wires into one port (an input list); ``gain`` is the input's gain
+    (1 where the port takes none); ``logic`` marks a comparator's logic signal.
+    """
+
+    src: str
+    dst: str
+    port: str
+    index: int
+    gain: float
+    logic: bool = False
+
+
 @dataclass
 class Patch:
     path: str
@@ -157,6 +173,24 @@ class Patch:
         if settings.setting(name) is not None:
             return MACHINE
         return None
+
+    def wires(self) -> list:
+        """Every connection of the patch, in file order, from the kinds' declared ports.
+
+        The one list of wires: the drawing and the sheets' "input from / output to" both
+        read it. A feedback field (fb=) is a wire from the feedback element into the port.
+        """
+        out = []
+        for d in self.elements:
+            for spec in KINDS[d.kind].fields:
+                v = d.fields.get(spec.name)
+                conns = v if isinstance(v, tuple) else (v,)
+                for i, c in enumerate(conns):
+                    if isinstance(c, Conn):
+                        out.append(Wire(c.src, d.id, spec.name, i, c.gain))
+                    elif isinstance(c, LogicRef):
+                        out.append(Wire(c.src, d.id, spec.name, i, 1.0, logic=True))
+        return out
 
     def to_dict(self) -> dict:
         """The patch as plain dicts, lists, strings and numbers (JSON-ready)."""

@@ -1,0 +1,110 @@
+"""Read a folder written by ``eai680 run``: trace.csv and overloads.csv.
+
+Both the circuit drawing (peaks and overloaded amplifiers) and the strip chart of a
+run read a run folder through this one reader. Every malformed field is an error
+naming file:line, never a guess.
+"""
+from __future__ import annotations
+
+import csv
+import io
+import math
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..emulator.files import read_bytes
+from ..emulator.report import OVERLOAD_COLUMNS, TRACE_FIXED
+from ..errors import UsageError
+
+MAX_BYTES = 500_000_000
+
+
+@dataclass
+class RunDir:
+    """The columns of trace.csv (name -> array) and the rows of overloads.csv."""
+
+    path: str
+    names: list
+    columns: dict
+    overloads: list = field(default_factory=list)   # dicts keyed by OVERLOAD_COLUMNS
+
+    def peak(self, name):
+        """Peak |value| of a column, or None when the trace has no such column."""
+        v = self.columns.get(name)
+        return None if v is None or not len(v) else float(np.max(np.abs(v)))
+
+    @property
+    def overloaded(self) -> set:
+        return {o["element"] for o in self.overloads}
+
+
+def _text(path, what):
+    data = read_bytes(path, MAX_BYTES, what)
+    if b"\x00" in data:
+        raise UsageError(f"{path}: binary data, expected {what}")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError:
+        raise UsageError(f"{path}: not UTF-8 text, expected {what}") from None
+
+
+def _rows(path, what):
+    reader = csv.reader(io.StringIO(_text(path, what)))
+    try:
+        rows = [(reader.line_num, r) for r in reader if r]
+    except csv.Error as exc:
+        raise UsageError(f"{path}:{reader.line_num}: not readable as CSV: {exc}") from None
+    if not rows:
+        raise UsageError(f"{path}:1: empty, expected a header row")
+    return rows
+
+
+def read_run_dir(path: str) -> RunDir:
+    """Read RUN_DIR/trace.csv and RUN_DIR/overloads.csv; a UsageError on anything amiss."""
+    if not os.path.isdir(path):
+        raise UsageError(f"{path}: not a folder written by 'eai680 run' (expected a folder "
+                         "with trace.csv and overloads.csv)")
+    tp = os.path.join(path, "trace.csv")
+    rows = _rows(tp, "a trace.csv written by 'eai680 run'")
+    (hl, header), body = rows[0], rows[1:]
+    if tuple(header[:2]) != TRACE_FIXED:
+        raise UsageError(f"{tp}:{hl}: expected the columns to start with "
+                         f"{','.join(TRACE_FIXED)}, found {','.join(header[:2])!r}")
+    data = np.empty((len(body), len(header)))
+    for k, (line, r) in enumerate(body):
+        if len(r) != len(header):
+            raise UsageError(f"{tp}:{line}: expected {len(header)} fields, found {len(r)}")
+        try:
+            data[k] = [float(v) for v in r]
+        except ValueError:
+            bad = next(v for v in r if not _is_number(v))
+            raise UsageError(f"{tp}:{line}: expected a number, found {bad!r}") from None
+    cols = {}
+    for j, name in enumerate(header):
+        cols.setdefault(name, data[:, j])
+    op = os.path.join(path, "overloads.csv")
+    orows = _rows(op, "an overloads.csv written by 'eai680 run'")
+    (ol, oh), obody = orows[0], orows[1:]
+    if tuple(oh) != OVERLOAD_COLUMNS:
+        raise UsageError(f"{op}:{ol}: expected the columns {','.join(OVERLOAD_COLUMNS)}, "
+                         f"found {','.join(oh)!r}")
+    overloads = []
+    for line, r in obody:
+        if len(r) != len(oh):
+            raise UsageError(f"{op}:{line}: expected {len(oh)} fields, found {len(r)}")
+        o = dict(zip(oh, r))
+        for key in ("first_T", "first_t", "peak_MU", "time_over"):
+            if not _is_number(o[key]):
+                raise UsageError(f"{op}:{line}: {key}: expected a number, found {o[key]!r}")
+            o[key] = float(o[key])
+        overloads.append(o)
+    return RunDir(path, list(header), cols, overloads)
+
+
+def _is_number(v):
+    try:
+        return math.isfinite(float(v)) or True
+    except ValueError:
+        return False

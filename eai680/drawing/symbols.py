@@ -1,0 +1,186 @@
+"""The analog programmer's symbols: each kind's outline, its ports, and its SVG.
+
+Sizes and port offsets are multiples of the routing grid ``GRID`` so that every port
+lies on a grid point and every wire can leave or enter it straight. Inputs are on the
+left (on the right of a mirrored feedback element), the output on the right, IC and
+feedback inputs on top, logic inputs (ctl, hold, reset) underneath.
+
+The ports themselves come from the kind registry (``eai680.blocks.KINDS``): a field of
+type src, srclist, ref, icin or logic is an input port; only where it sits is decided
+here.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from html import escape
+
+from ..blocks import KINDS
+from ..blocks.base import Conn, LogicRef
+
+GRID = 10
+FONT = "DejaVu Sans Mono, Menlo, Consolas, monospace"
+CHAR_W = 0.61          # advance of a monospace character, in font sizes
+PORT_TYPES = ("src", "srclist", "ref", "icin", "logic")
+TOP_PORTS = ("ic", "fb")
+BOTTOM_PORTS = ("ctl", "hold", "reset")
+TRIANGLE_KINDS = ("sum", "int", "hg")
+
+
+def text_width(text: str, size: float) -> float:
+    return len(text) * CHAR_W * size
+
+
+@dataclass
+class Shape:
+    """An outline of w x h with its ports at offsets from the top-left corner.
+
+    ``ports`` maps (port, index) -> (dx, dy, side), side the direction a wire leaves
+    the port in: "W", "E", "N" or "S". ``out`` is the output port, or None.
+    """
+
+    kind: str
+    w: int
+    h: int
+    ports: dict = field(default_factory=dict)
+    out: tuple | None = None
+    mirrored: bool = False
+    limiter: bool = False
+
+
+def input_ports(decl) -> list:
+    """[(port, index)] of one element's connected inputs, in the kind's field order."""
+    out = []
+    for spec in KINDS[decl.kind].fields:
+        if spec.type not in PORT_TYPES:
+            continue
+        v = decl.fields.get(spec.name)
+        conns = v if isinstance(v, tuple) else (v,)
+        for i, c in enumerate(conns):
+            if isinstance(c, (Conn, LogicRef)):
+                out.append((spec.name, i))
+    return out
+
+
+def _round_up(v, step):
+    return int(-(-v // step) * step)
+
+
+def shape(decl, mirrored: bool = False) -> Shape:
+    """The outline and ports of one element (mirrored: a feedback element, right to left)."""
+    kind = decl.kind
+    ports = input_ports(decl)
+    left = [p for p in ports if p[0] not in TOP_PORTS + BOTTOM_PORTS]
+    top = [p for p in ports if p[0] in TOP_PORTS]
+    bottom = [p for p in ports if p[0] in BOTTOM_PORTS]
+    limiter = kind == "sum" and ("max" in decl.fields or "min" in decl.fields)
+    if kind == "pot":
+        w, h = 30, 30 if len(left) <= 1 else 40
+    elif kind in TRIANGLE_KINDS:
+        w = 60 if kind == "int" else 50
+        h = max(40, _round_up(GRID * (len(left) + 1), 2 * GRID))
+    else:
+        w = 50
+        h = max(40, _round_up(GRID * (len(left) + 1), 2 * GRID))
+    head = 2 * GRID if limiter or (kind == "int" and "ic" in decl.fields) else 0
+    h += head
+    body_top = head
+    s = Shape(kind, w, h, mirrored=mirrored, limiter=limiter)
+    body_h = h - head
+    n = len(left)
+    first = body_top + (body_h - GRID * (n - 1)) // 2 if n else 0
+    first = _round_up(first, GRID) if n else 0
+    for i, p in enumerate(left):
+        s.ports[p] = (0, first + GRID * i, "W")
+    for i, p in enumerate(top):
+        dx = GRID if p[0] == "fb" else 2 * GRID
+        s.ports[p] = (dx, 0, "N")
+    for i, p in enumerate(bottom):
+        s.ports[p] = (GRID * (2 + i) if kind != "int" else GRID * (1 + i), h, "S")
+    if KINDS[kind].analog_output or kind == "cmp":
+        s.out = (w, body_top + _round_up(body_h // 2 - GRID // 2, GRID), "E")
+    if mirrored:
+        s.ports = {k: (w - dx, dy, {"W": "E", "E": "W"}.get(side, side))
+                   for k, (dx, dy, side) in s.ports.items()}
+        if s.out is not None:
+            s.out = (0, s.out[1], "W")
+    return s
+
+
+def _t(x, y, text, size=10, anchor="middle", cls="", fill="#111"):
+    c = f' class="{cls}"' if cls else ""
+    return (f'<text x="{x:.1f}" y="{y:.1f}" font-size="{size}" text-anchor="{anchor}" '
+            f'fill="{fill}"{c}>{escape(text)}</text>')
+
+
+def number(decl) -> str:
+    """What is written inside the symbol: the number, without the prefix the shape shows."""
+    if decl.kind in TRIANGLE_KINDS + ("pot", "abs", "dz"):
+        return decl.id[1:]
+    return decl.id
+
+
+def draw(decl, x, y, s: Shape, marked: bool = False) -> str:
+    """SVG of one element's symbol with its top-left corner at (x, y)."""
+    stroke = "#c0392b" if marked else "#111"
+    fill = "#fde2de" if marked else "#fff"
+    st = f'stroke="{stroke}" stroke-width="1.4" fill="{fill}"'
+    w, h = s.w, s.h
+    out = []
+    kind = decl.kind
+    body_top = y + (2 * GRID if s.limiter or (kind == "int" and "ic" in decl.fields) else 0)
+    bh = y + h - body_top
+    if kind == "pot":
+        cx, cy = x + w / 2, y + h / 2
+        out.append(f'<circle cx="{cx}" cy="{cy}" r="{w / 2 - 1}" {st}/>')
+        out.append(_t(cx, cy + 3.5, number(decl), 10))
+    elif kind in TRIANGLE_KINDS:
+        x0 = x + (GRID if kind == "int" else 0)
+        if kind == "int":
+            out.append(f'<rect x="{x}" y="{body_top + 4}" width="{GRID}" height="{bh - 8}" {st}/>')
+        out.append(f'<polygon points="{x0},{body_top} {x + w},{body_top + bh / 2} '
+                   f'{x0},{body_top + bh}" {st}/>')
+        out.append(_t(x0 + (x + w - x0) * 0.45, body_top + bh / 2 + 3.5, number(decl), 10))
+        for (port, _), (dx, dy, side) in s.ports.items():
+            if side == "N":                                  # a stub down to the outline
+                edge = body_top + (x + dx - x0) / (x + w - x0) * bh / 2
+                out.append(f'<line x1="{x + dx}" y1="{y}" x2="{x + dx}" y2="{edge:.1f}" '
+                           f'stroke="{stroke}" stroke-width="1.2"/>')
+        if kind == "hg":
+            out.append(_t(x0 + 13, body_top + bh / 2 + 12, "HG", 6, anchor="start"))
+        if s.limiter:
+            lo, hi = decl.fields.get("min"), decl.fields.get("max")
+            mx = x + w / 2
+            out.append(f'<path d="M{x0 + 4},{body_top + 2} V{y + 6} H{x + w - 6} '
+                       f'V{body_top + bh / 2 - 4}" fill="none" stroke="{stroke}" stroke-width="1"/>')
+            out.append(f'<polygon points="{mx - 5},{y + 1} {mx - 5},{y + 11} {mx + 4},{y + 6}" '
+                       f'fill="{stroke}"/>')
+            out.append(f'<line x1="{mx + 4}" y1="{y}" x2="{mx + 4}" y2="{y + 12}" '
+                       f'stroke="{stroke}" stroke-width="1.2"/>')
+            text = " ".join(t for t in (f"≥{lo.expr.text}" if lo else "",
+                                        f"≤{hi.expr.text}" if hi else "") if t)
+            out.append(_t(x0 + 9, y + 17, text, 7, anchor="start", cls="limit"))
+    else:
+        out.append(f'<rect x="{x}" y="{body_top}" width="{w}" height="{bh}" rx="2" {st}/>')
+        cx, cy = x + w / 2, body_top + bh / 2
+        out.append(_icon(kind, cx, cy, stroke))
+        out.append(_t(cx, body_top + bh - 4, number(decl), 8))
+    return "\n".join(out)
+
+
+def _icon(kind, cx, cy, ink) -> str:
+    """The mark that tells a boxed kind at a glance."""
+    line = f'fill="none" stroke="{ink}" stroke-width="1.2"'
+    if kind == "mul":
+        return (f'<path d="M{cx - 6},{cy - 13} l12,12 M{cx + 6},{cy - 13} l-12,12" {line}/>')
+    if kind == "cmp":
+        return f'<path d="M{cx - 12},{cy - 2} h10 v-10 h14" {line}/>'
+    if kind == "switch":
+        return (f'<path d="M{cx - 14},{cy - 6} h7 l12,-6 M{cx + 7},{cy - 6} h7" {line}/>'
+                f'<circle cx="{cx - 7}" cy="{cy - 6}" r="1.8" fill="{ink}"/>')
+    if kind == "abs":
+        return f'<path d="M{cx - 10},{cy - 14} l10,10 l10,-10" {line}/>'
+    if kind == "dz":
+        return f'<path d="M{cx - 13},{cy - 13} l7,5 h12 l7,-5" {line}/>'
+    if kind == "fn":
+        return f'<path d="M{cx - 13},{cy - 3} l6,-3 l6,-5 l6,-2 l7,-4" {line}/>'
+    return ""
