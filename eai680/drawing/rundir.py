@@ -29,6 +29,7 @@ class RunDir:
     names: list
     columns: dict
     overloads: list = field(default_factory=list)   # dicts keyed by OVERLOAD_COLUMNS
+    units: dict = field(default_factory=dict)       # variable -> unit, where recorded
 
     def peak(self, name):
         """Peak |value| of a column, or None when the trace has no such column."""

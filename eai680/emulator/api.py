@@ -149,6 +149,11 @@ class Run:
         """The largest magnitude an element's output reached during the run, in MU."""
         return float(self.result.peaks[self._signal(element)])
 
+    def plot(self, vars=None, path=None):
+        """This run as a strip chart (a matplotlib Figure); ``path`` saves it (.png, .svg)."""
+        from ..drawing import chart
+        return chart.plot(*chart.from_run(self, vars), path, title=chart.title(self.model))
+
     @property
     def overloads(self):
         """[Overload(element, label, first_T, first_t, peak_MU, time_over)], one per

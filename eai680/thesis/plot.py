@@ -64,7 +64,8 @@ def variant_label(fig: Figure, v: Variant) -> str:
     return f"({v.panel}) {text}" if v.panel else text
 
 
-def _paper(ax):
+def paper(ax):
+    """The recorder's paper: tinted, with a major and a minor grid."""
     ax.set_facecolor(PAPER)
     ax.minorticks_on()
     ax.grid(True, which="major", color=GRID_MAJOR, lw=0.8)
@@ -122,7 +123,7 @@ def plot_figure(fig: Figure, recs: dict, path: str) -> str:
     for i, name in enumerate(fig.traces):
         for col in range(ncols):
             ax = axes[i][col]
-            _paper(ax)
+            paper(ax)
             if col == 0:
                 text = CHANNELS.get(name, name)
                 if name in fig.ref:

@@ -1,0 +1,116 @@
+"""The strip chart of any run: channels in problem units, overload intervals shaded."""
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pytest
+
+import eai680
+from eai680.drawing import chart
+from eai680.drawing.rundir import read_run_dir
+from eai680.emulator import report
+from tests.conftest import PATCHES
+
+pytest.importorskip("matplotlib")
+
+# A001 = 0.5 T (time_scale 1, so t = T) passes the 1 MU lamp at t = 2 and ends at 1.5 MU
+OVER = """
+[machine]
+until = 3
+sample = 0.01
+[elements]
+P001  pot  in=-1  k=0.5
+A001  int  in=P001  label=[x/2]
+A002  sum  in=A001  label=[-y/4]
+P002  pot  in=A001  k=0.1  label=[z/1]
+"""
+
+
+@pytest.fixture
+def over(tmp_path):
+    src = tmp_path / "over.patch"
+    src.write_text(OVER)
+    r = eai680.run(str(src))
+    report.write_run(r, str(tmp_path / "run"))
+    return r, tmp_path / "run"
+
+
+def test_intervals_of_a_known_crossing(over):
+    r, d = over
+    t, chans = chart.from_dir(read_run_dir(str(d)))
+    by = {c.name: c for c in chans}
+    assert list(by) == ["x", "y", "z"]
+    # x = 2 * MU = t: the values are the problem units
+    np.testing.assert_allclose(by["x"].values, t, rtol=0, atol=1e-9)
+    (element, spans), = by["x"].overloads
+    assert element == "A001" and len(spans) == 1
+    a, b = spans[0]
+    assert 2.0 < a <= 2.0 + 0.01 + 1e-9 and b == pytest.approx(3.0)   # one sample of 2 s
+    assert [e for e, _ in by["y"].overloads] == ["A002"]
+    assert by["z"].overloads == []                                      # a pot: no lamp
+
+
+def test_the_api_and_the_folder_give_the_same_channels(over):
+    r, d = over
+    t1, c1 = chart.from_run(r)
+    t2, c2 = chart.from_dir(read_run_dir(str(d)))
+    np.testing.assert_allclose(t1, t2, rtol=1e-9)
+    assert [c.name for c in c1] == [c.name for c in c2] == r.labels
+    for a, b in zip(c1, c2):
+        np.testing.assert_allclose(a.values, b.values, rtol=1e-8, atol=1e-12)   # CSV's 10 digits
+        assert [e for e, _ in a.overloads] == [e for e, _ in b.overloads]
+        for (_, sa), (_, sb) in zip(a.overloads, b.overloads):
+            np.testing.assert_allclose(sa, sb, rtol=1e-9)
+
+
+def test_run_plot_returns_a_figure_with_one_channel_a_variable_shaded_where_over(over):
+    r, _ = over
+    fig = r.plot()
+    axes = fig.axes
+    assert len(axes) == 3
+    assert [ax.get_ylabel() for ax in axes] == ["x", "y", "z"]
+    shaded = [len(ax.patches) for ax in axes]
+    assert shaded[0] == 1 and shaded[1] == 1 and shaded[2] == 0
+    assert axes[-1].get_xlabel().startswith("t, problem time")
+
+
+def test_labels_of_a_shipped_patch_are_found_in_its_folder(tmp_path):
+    r = eai680.run(str(PATCHES / "bouncing_ball.patch"), until=0.5)
+    report.write_run(r, str(tmp_path))
+    _, chans = chart.from_dir(read_run_dir(str(tmp_path)))
+    assert [c.name for c in chans] == r.labels
+
+
+def test_plot_command_png_and_svg(cli, over, tmp_path):
+    _, d = over
+    rc, out, err = cli("plot", d, "--vars", "x,z", "--out", tmp_path / "p.png")
+    assert rc == 0, err
+    assert (tmp_path / "p.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    rc, _, err = cli("plot", d, "--out", tmp_path / "p.svg")
+    assert rc == 0, err
+    ET.parse(tmp_path / "p.svg")
+
+
+def test_plot_command_bad_input_exit_2(cli, over, tmp_path):
+    _, d = over
+    rc, _, err = cli("plot", d, "--vars", "x,nope", "--out", tmp_path / "p.png")
+    assert rc == 2 and "nope" in err and "x, y, z" in err
+    rc, _, err = cli("plot", tmp_path / "missing", "--out", tmp_path / "p.png")
+    assert rc == 2 and "missing" in err
+    rc, _, err = cli("plot", d, "--out", tmp_path / "p.jpg")
+    assert rc == 2 and ".png or .svg" in err
+    lines = (d / "trace.csv").read_text().splitlines()
+    lines[3] = lines[3].replace(",", ",abc,", 1)
+    (d / "trace.csv").write_text("\n".join(lines) + "\n")
+    rc, _, err = cli("plot", d, "--out", tmp_path / "p.png")
+    assert rc == 2 and "trace.csv:4:" in err
+    assert not (tmp_path / "p.png").exists()
+
+
+def test_without_matplotlib_the_plot_is_refused(cli, over, tmp_path, monkeypatch):
+    from eai680.thesis import plot as style
+    monkeypatch.setattr(style, "available", lambda: False)
+    _, d = over
+    rc, _, err = cli("plot", d, "--out", tmp_path / "p.png")
+    assert rc == 2 and "matplotlib" in err and "plot" in err
