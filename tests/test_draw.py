@@ -20,18 +20,49 @@ from eai680.emulator.patchfile import Wire, parse_text
 from tests.conftest import PATCHES
 
 SVG = "{http://www.w3.org/2000/svg}"
-ALL = sorted(p.name for p in PATCHES.glob("*.patch"))
+SHIPPED = sorted(p.name for p in PATCHES.glob("*.patch"))
+# every kind of the registry once, with logic inputs, a negation, limiters, an IC source
+EVERY_KIND = """
+[machine]
+until = 1
+[elements]
+P001 pot in=-1 k=0.5
+A001 int in=P001 ic=P002 reset=C01 hold=!C02 label=[x/1]
+P002 pot in=+1 k=0.1
+A002 sum in=A001, P001:10 max=0.5 min=-0.5 label=[y/1]
+P003 pot in=-1 k=0.2
+A007 sum in=P003
+A003 hg in=A007 fb=M01 label=[-sqrt(y)]
+M01 mul x=A003 y=A003
+A004 abs in=A003
+A005 dz in=A004 width=0.1
+F01 fn in=A005 points=-1:0, 0:0.5, 1:1 label=[f/1]
+C01 cmp a=A001 b=-1
+C02 cmp a=F01
+S01 switch in=F01 alt=A002 ctl=C01
+A006 sum in=S01 label=[g/1]
+"""
+ALL = SHIPPED + ["every kind"]
 
 
 @lru_cache(maxsize=None)
 def drawn(name):
-    patch = eai680.load(str(PATCHES / name))
+    if name == "every kind":
+        patch = parse_text(EVERY_KIND, "every_kind.patch")
+    else:
+        patch = eai680.load(str(PATCHES / name))
     lay, svg = diagram(patch)
     return patch, lay, svg
 
 
+def test_every_kind_of_the_registry_is_drawn_here():
+    from eai680.blocks import KINDS
+    patch, _, _ = drawn("every kind")
+    assert {d.kind for d in patch.elements} == set(KINDS)
+
+
 def test_every_shipped_patch_is_tested():
-    assert "copying_system.patch" in ALL and len(ALL) >= 5
+    assert "copying_system.patch" in SHIPPED and len(SHIPPED) >= 5
 
 
 @pytest.mark.parametrize("name", ALL)
@@ -203,7 +234,10 @@ def test_bad_output_name_and_unknown_run_folder_exit_2(cli, tmp_path):
 
 
 def test_png_through_the_draw_extra(cli, tmp_path):
-    pytest.importorskip("cairosvg")
+    try:
+        import cairosvg  # noqa: F401
+    except (ImportError, OSError):      # not installed, or no cairo library to load
+        pytest.skip("cairosvg (the 'draw' extra) cannot be loaded here")
     rc, _, err = cli("draw", PATCHES / "mass_spring.patch", "--out", tmp_path / "d.png")
     assert rc == 0, err
     assert (tmp_path / "d.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
