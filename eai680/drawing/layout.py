@@ -193,6 +193,8 @@ class _Block:
     w: int = 0
     h: int = 0
     y: int = 0
+    anchor: int = 0           # from the block's top to the main symbol's centre
+
 
     def place(self, x, y, texts_for):
         """Put the block's top-left at (x, y) (grid points); set the nodes' texts."""
@@ -222,6 +224,9 @@ def _size_block(b, texts_for):
         hs += _snap(n.shape.h + th)
     if b.sat is not None:
         hs += 3 * GRID
+    b.anchor = b.main.shape.h // 2
+    if b.sat is not None:
+        b.anchor += _snap(b.sat.shape.h + _text_extent(b.sat, texts_for)[1]) + 3 * GRID
     b.w = _snap(max(ws) + GRID + 4)
     b.h = _snap(hs + GRID + 4)
 
@@ -250,8 +255,8 @@ def layout(patch, texts_for=lambda decl: []) -> Layout:
         if w.src in REFERENCES:
             src = ref_id(w)
             g = group_of[w.dst]
-            nodes[src] = Node(src, "ref", None, Shape("ref", 2 * GRID, 2 * GRID,
-                                                      out=(2 * GRID, GRID, "E")), group=g)
+            nodes[src] = Node(src, "ref", None, Shape("ref", 2 * GRID, 4 * GRID,
+                                                      out=(2 * GRID, 2 * GRID, "E")), group=g)
             blocks[src] = _Block(src, nodes[src])
             block_of[src] = src
             groups[g].ids.append(src)
@@ -391,8 +396,8 @@ def _coordinates(gb, local, edges, x0, y0, blocks, texts_for):
             col = cols[L]
             want = []
             for b in col:
-                ns = [byid[n].y + byid[n].h / 2 for n in nbr[b.id] if byid[n].layer != L]
-                want.append(sum(ns) / len(ns) - b.h / 2 if ns else b.y)
+                ns = [byid[n].y + byid[n].anchor for n in nbr[b.id] if byid[n].layer != L]
+                want.append(sum(ns) / len(ns) - b.anchor if ns else b.y)
             _pack(col, want, y0)
     height = 0
     for L in layers:

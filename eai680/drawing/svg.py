@@ -38,12 +38,15 @@ def render(lay, marked=(), title="") -> str:
                        f'{escape(t.text)}</text>')
     for k, r in enumerate(lay.routes):
         wv = r.wire
+        src = lay.nodes[r.src]
+        what = " ".join([wv.src] + [t.text for t in src.texts if t.cls == "label"])
         ink = LOGIC_INK if wv.logic else INK
         dash = ' stroke-dasharray="5,3"' if wv.logic else ""
         out.append(f'<path class="wire{" logic" if wv.logic else ""}" id="wire-{k}" '
                    f'data-src="{escape(wv.src)}" data-dst="{wv.dst}" data-port="{wv.port}" '
                    f'data-index="{wv.index}" d="{_path(r.points)}" fill="none" '
-                   f'stroke="{ink}" stroke-width="1.1"{dash} marker-end="url(#arrow)"/>')
+                   f'stroke="{ink}" stroke-width="1.1"{dash} marker-end="url(#arrow)">'
+                   f'<title>{escape(what)} to {wv.dst}.{wv.port}</title></path>')
     for r in lay.routes:
         ref = lay.nodes[r.wire.dst].decl.fields.get(r.wire.port)
         if getattr(ref, "negate", False):      # !C34: the inversion bubble at the input
@@ -68,8 +71,8 @@ def _node(node, marked, gains) -> str:
     x, y, s = node.x, node.y, node.shape
     if node.kind == "ref":
         sign = {"+REF": "+1", "-REF": "-1"}.get(node.id[3:].split(":")[0], node.id[3:5])
-        return (f'<g class="reference" id="{escape(node.id)}"><rect x="{x}" y="{y + 2}" '
-                f'width="{s.w}" height="{s.h - 4}" rx="3" fill="#fff7d6" stroke="#a0862c"/>'
+        return (f'<g class="reference" id="{escape(node.id)}"><rect x="{x}" y="{y + 12}" '
+                f'width="{s.w}" height="{s.h - 24}" rx="3" fill="#fff7d6" stroke="#a0862c"/>'
                 f'<text x="{x + s.w / 2}" y="{y + s.h / 2 + 3}" font-size="9" '
                 f'text-anchor="middle" fill="#5a4a10">{sign}</text></g>')
     d = node.decl

@@ -73,31 +73,28 @@ def shape(decl, mirrored: bool = False) -> Shape:
     top = [p for p in ports if p[0] in TOP_PORTS]
     bottom = [p for p in ports if p[0] in BOTTOM_PORTS]
     limiter = kind == "sum" and ("max" in decl.fields or "min" in decl.fields)
-    if kind == "pot":
-        w, h = 30, 30 if len(left) <= 1 else 40
-    elif kind in TRIANGLE_KINDS:
-        w = 60 if kind == "int" else 50
-        h = max(40, _round_up(GRID * (len(left) + 1), 2 * GRID))
-    else:
-        w = 50
-        h = max(40, _round_up(GRID * (len(left) + 1), 2 * GRID))
-    head = 2 * GRID if limiter or (kind == "int" and "ic" in decl.fields) else 0
-    h += head
-    body_top = head
-    s = Shape(kind, w, h, mirrored=mirrored, limiter=limiter)
-    body_h = h - head
     n = len(left)
-    first = body_top + (body_h - GRID * (n - 1)) // 2 if n else 0
-    first = _round_up(first, GRID) if n else 0
+    if kind == "pot":
+        w, h = 30, 4 * GRID
+    else:
+        w = 60 if kind == "int" else 50
+        h = max(4 * GRID, _round_up(GRID * (n + 2), 2 * GRID))
+    head = 2 * GRID if limiter or (kind == "int" and "ic" in decl.fields) else 0
+    body_top, body_h = head, h
+    h += head
+    s = Shape(kind, w, h, mirrored=mirrored, limiter=limiter)
+    centre = body_top + body_h // 2          # a grid point: body_h is a multiple of 2 GRID
     for i, p in enumerate(left):
-        s.ports[p] = (0, first + GRID * i, "W")
+        # symmetric about the output; with an even count the centre point stays free
+        k = i - (n - 1) / 2 if n % 2 else (i - n // 2 + (1 if i >= n // 2 else 0))
+        s.ports[p] = (0, int(centre + GRID * k), "W")
     for i, p in enumerate(top):
         dx = GRID if p[0] == "fb" else 2 * GRID
         s.ports[p] = (dx, 0, "N")
     for i, p in enumerate(bottom):
         s.ports[p] = (GRID * (2 + i) if kind != "int" else GRID * (1 + i), h, "S")
     if KINDS[kind].analog_output or kind == "cmp":
-        s.out = (w, body_top + _round_up(body_h // 2 - GRID // 2, GRID), "E")
+        s.out = (w, centre, "E")
     if mirrored:
         s.ports = {k: (w - dx, dy, {"W": "E", "E": "W"}.get(side, side))
                    for k, (dx, dy, side) in s.ports.items()}
