@@ -216,6 +216,15 @@ def test_draw_with_a_run_marks_the_overloaded_amplifier_and_writes_peaks(cli, tm
     assert "overloaded" not in els["P001"].get("class")
 
 
+def test_a_run_of_another_patch_is_refused(cli, tmp_path):
+    src = tmp_path / "over.patch"
+    src.write_text(OVER)
+    assert cli("run", src, "--out", tmp_path / "run")[0] == 0
+    rc, _, err = cli("draw", PATCHES / "mass_spring.patch", "--run", tmp_path / "run",
+                     "--out", tmp_path / "d.svg")
+    assert rc == 2 and "no column for A003" in err and not (tmp_path / "d.svg").exists()
+
+
 def test_a_patch_with_an_error_is_refused_with_the_errors(cli, tmp_path):
     bad = tmp_path / "bad.patch"
     bad.write_text("[elements]\nP001 pot in=-1 k=1.5\nA001 sum in=P001, A009\n")

@@ -32,6 +32,12 @@ def diagram(patch, case=None, overrides=None, run=None):
     settings = {r.id: r.setting for r in rows}
     threshold = model.values.machine["overload"]
     marked = run.overloaded if run is not None else set()
+    if run is not None:
+        amps = [d.id for d in patch.elements if KINDS[d.kind].amplifier]
+        missing = [a for a in amps if a not in run.columns]
+        if missing:
+            raise UsageError(f"{run.path}: trace.csv has no column for {', '.join(missing)}: "
+                             f"not a run of {patch.path}?")
 
     def texts_for(decl):
         out = []
