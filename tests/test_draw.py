@@ -235,6 +235,10 @@ def test_a_patch_with_an_error_is_refused_with_the_errors(cli, tmp_path):
 
 
 def test_bad_output_name_and_unknown_run_folder_exit_2(cli, tmp_path):
+    empty = tmp_path / "empty.patch"
+    empty.write_text("[parameters]\na = 1\n")
+    rc, _, err = cli("draw", empty, "--out", tmp_path / "d.svg")
+    assert rc == 2 and "no [elements]" in err
     p = PATCHES / "mass_spring.patch"
     rc, _, err = cli("draw", p, "--out", tmp_path / "d.pdf")
     assert rc == 2 and ".svg or .png" in err

@@ -28,6 +28,8 @@ def png_available() -> bool:
 def diagram(patch, case=None, overrides=None, run=None):
     """(Layout, SVG text) of ``patch`` for ``case``; ``run`` is a rundir.RunDir or None."""
     model = compile_patch(patch, case, overrides)      # refuses a patch with errors
+    if not patch.elements:
+        raise UsageError(f"{patch.path}: nothing to draw: the patch has no [elements]")
     rows, values = pot_sheet(patch, case, overrides)
     settings = {r.id: r.setting for r in rows}
     threshold = model.values.machine["overload"]
