@@ -9,7 +9,6 @@ import pytest
 import eai680
 from eai680.drawing import chart
 from eai680.drawing.rundir import read_run_dir
-from eai680.emulator import report
 from tests.conftest import PATCHES
 
 pytest.importorskip("matplotlib")
@@ -28,12 +27,11 @@ P002  pot  in=A001  k=0.1  label=[z/1]
 
 
 @pytest.fixture
-def over(tmp_path):
+def over(tmp_path, cli):
     src = tmp_path / "over.patch"
     src.write_text(OVER)
-    r = eai680.run(str(src))
-    report.write_run(r, str(tmp_path / "run"))
-    return r, tmp_path / "run"
+    assert cli("run", src, "--out", tmp_path / "run")[0] == 0
+    return eai680.run(str(src)), tmp_path / "run"
 
 
 def test_intervals_of_a_known_crossing(over):
@@ -75,11 +73,27 @@ def test_run_plot_returns_a_figure_with_one_channel_a_variable_shaded_where_over
     assert axes[-1].get_xlabel().startswith("t, problem time")
 
 
-def test_labels_of_a_shipped_patch_are_found_in_its_folder(tmp_path):
-    r = eai680.run(str(PATCHES / "bouncing_ball.patch"), until=0.5)
-    report.write_run(r, str(tmp_path))
+def test_labels_of_a_shipped_patch_are_found_in_its_folder(tmp_path, cli):
+    p = PATCHES / "bouncing_ball.patch"
+    assert cli("run", p, "--until", "0.5", "--out", tmp_path)[0] == 0
+    r = eai680.run(str(p), until=0.5)
     _, chans = chart.from_dir(read_run_dir(str(tmp_path)))
     assert [c.name for c in chans] == r.labels
+
+
+def test_units_recorded_with_the_run_label_the_axes(over, tmp_path):
+    _, d = over
+    (d / "trace.units.csv").write_text(
+        "column,unit,what\nT,s,computer time\nt,s,problem time\n"
+        "x,in,problem variable [x/2] on A001\ny,psi,problem variable [-y/4] on A002\n"
+        "z,,problem variable [z/1] on P002\nA001,MU,output of A001\n")
+    rd = read_run_dir(str(d))
+    assert rd.labels == ["x", "y", "z"]
+    fig = chart.plot(*chart.from_dir(rd), tmp_path / "u.png")
+    assert [ax.get_ylabel() for ax in fig.axes] == ["x (in)", "y (psi)", "z"]
+    (d / "trace.units.csv").write_text("column,unit,what\nnope,in,problem variable\n")
+    with pytest.raises(eai680.errors.UsageError, match="trace.units.csv:2: column 'nope'"):
+        read_run_dir(str(d))
 
 
 def test_plot_command_png_and_svg(cli, over, tmp_path):

@@ -83,12 +83,13 @@ def _unit(run, name) -> str:
 
 def from_dir(rd, names=None):
     """(t, channels) of a rundir.RunDir; the threshold is the default unless stated."""
-    cols = [n for n in rd.names if n not in TRACE_FIXED]
-    labels = []
-    for n in cols:
-        if _ELEMENT_COLUMN.match(n):
-            break
-        labels.append(n)
+    labels = rd.labels
+    if labels is None:      # no trace.units.csv: the columns before the first element output
+        labels = []
+        for n in (n for n in rd.names if n not in TRACE_FIXED):
+            if _ELEMENT_COLUMN.match(n):
+                break
+            labels.append(n)
     thr = MACHINE_DEFAULTS["overload"]
     t = rd.columns["t"]
     over = {}

@@ -19,6 +19,9 @@ from ..emulator.report import OVERLOAD_COLUMNS, TRACE_FIXED
 from ..errors import UsageError
 
 MAX_BYTES = 500_000_000
+UNITS_FILE = "trace.units.csv"
+UNITS_COLUMNS = ("column", "unit", "what")
+LABEL_WHAT = "problem variable"     # how trace.units.csv describes a labelled variable
 
 
 @dataclass
@@ -29,7 +32,8 @@ class RunDir:
     names: list
     columns: dict
     overloads: list = field(default_factory=list)   # dicts keyed by OVERLOAD_COLUMNS
-    units: dict = field(default_factory=dict)       # variable -> unit, where recorded
+    units: dict = field(default_factory=dict)       # column -> unit, where recorded
+    labels: list | None = None                      # the problem-variable columns, if recorded
 
     def peak(self, name):
         """Peak |value| of a column, or None when the trace has no such column."""
@@ -101,7 +105,31 @@ def read_run_dir(path: str) -> RunDir:
                 raise UsageError(f"{op}:{line}: {key}: expected a number, found {o[key]!r}")
             o[key] = float(o[key])
         overloads.append(o)
-    return RunDir(path, list(header), cols, overloads)
+    rd = RunDir(path, list(header), cols, overloads)
+    _read_units(rd, os.path.join(path, UNITS_FILE))
+    return rd
+
+
+def _read_units(rd, up):
+    """trace.units.csv (column, unit, what), where the run wrote one: units and labels."""
+    if not os.path.exists(up):
+        return
+    rows = _rows(up, "a trace.units.csv written by 'eai680 run'")
+    (hl, head), body = rows[0], rows[1:]
+    if tuple(head[:3]) != UNITS_COLUMNS:
+        raise UsageError(f"{up}:{hl}: expected the columns {','.join(UNITS_COLUMNS)}, "
+                         f"found {','.join(head)!r}")
+    labels = []
+    for line, r in body:
+        if len(r) < 3:
+            raise UsageError(f"{up}:{line}: expected {len(UNITS_COLUMNS)} fields, found {len(r)}")
+        column, unit, what = r[:3]
+        if column not in rd.columns:
+            raise UsageError(f"{up}:{line}: column {column!r} is not in trace.csv")
+        rd.units[column] = unit
+        if what.startswith(LABEL_WHAT):
+            labels.append(column)
+    rd.labels = labels
 
 
 def _is_number(v):

@@ -72,7 +72,7 @@ def shape(decl, mirrored: bool = False) -> Shape:
     left = [p for p in ports if p[0] not in TOP_PORTS + BOTTOM_PORTS]
     top = [p for p in ports if p[0] in TOP_PORTS]
     bottom = [p for p in ports if p[0] in BOTTOM_PORTS]
-    limiter = kind == "sum" and ("max" in decl.fields or "min" in decl.fields)
+    limiter = "max" in decl.fields or "min" in decl.fields      # a feedback limiter
     n = len(left)
     if kind == "pot":
         w, h = 30, 4 * GRID
