@@ -110,7 +110,7 @@ class Layout:
 def sections(patch) -> list:
     """[(title, [element ids])] from the ``# ---`` comment lines of [elements]."""
     starts = []
-    in_elements, title, last = False, None, -2
+    in_elements, last = False, -2
     for n, raw in enumerate(patch.lines, start=1):
         s = raw.strip()
         if s.startswith("["):
@@ -190,6 +190,7 @@ class _Block:
     sat: Node | None = None
     layer: int = 0
     order: float = 0
+    bary: float = 0
     w: int = 0
     h: int = 0
     y: int = 0
@@ -275,7 +276,7 @@ def layout(patch, texts_for=lambda decl: []) -> Layout:
         _layers(gb, local)
         _order(gb, local)
         title_h = 2 * GRID + (2 * GRID if grp.title else 0)
-        gx, gw, gh = _coordinates(gb, local, edges, MARGIN, y + title_h, blocks, texts_for)
+        gw, gh = _coordinates(gb, local, edges, MARGIN, y + title_h, texts_for)
         grp.box = Box(MARGIN - GRID * 2, y, gw + 4 * GRID, gh + title_h + GRID)
         if grp.title:
             grp.title_text = Text(grp.title, MARGIN - GRID, y + TITLE_SIZE + 4, TITLE_SIZE,
@@ -349,17 +350,16 @@ def _order(gb, local, sweeps=4):
             side = L - 1 if s % 2 == 0 else L + 1
             for b in col:
                 ns = [byid[n].order for n in nbr[b.id] if byid[n].layer == side]
-                b._bary = sum(ns) / len(ns) if ns else b.order
-            col.sort(key=lambda b: (b._bary, b.order))
+                b.bary = sum(ns) / len(ns) if ns else b.order
+            col.sort(key=lambda b: (b.bary, b.order))
             for k, b in enumerate(col):
                 b.order = k
 
 
-def _coordinates(gb, local, edges, x0, y0, blocks, texts_for):
-    """Place the group's blocks; returns (x0, width, height)."""
+def _coordinates(gb, local, edges, x0, y0, texts_for):
+    """Place the group's blocks from (x0, y0); returns (width, height)."""
     layers = sorted({b.layer for b in gb})
     cols = {L: sorted([b for b in gb if b.layer == L], key=lambda b: b.order) for L in layers}
-    ids = {b.id for b in gb}
     # routing channel after each column: a track per wire that may run through it
     crossing = {L: 0 for L in layers}
     pos = {L: k for k, L in enumerate(layers)}
@@ -404,8 +404,7 @@ def _coordinates(gb, local, edges, x0, y0, blocks, texts_for):
         for b in cols[L]:
             b.place(colx[L] + _snap((max(c.w for c in cols[L]) - b.w) / 2), b.y, texts_for)
             height = max(height, b.y + b.h - y0)
-    width = x - x0
-    return x0, width, height
+    return x - x0, height
 
 
 def _pack(col, want, y0):

@@ -88,7 +88,7 @@ def shape(decl, mirrored: bool = False) -> Shape:
         # symmetric about the output; with an even count the centre point stays free
         k = i - (n - 1) / 2 if n % 2 else (i - n // 2 + (1 if i >= n // 2 else 0))
         s.ports[p] = (0, int(centre + GRID * k), "W")
-    for i, p in enumerate(top):
+    for p in top:
         dx = GRID if p[0] == "fb" else 2 * GRID
         s.ports[p] = (dx, 0, "N")
     for i, p in enumerate(bottom):
