@@ -17,6 +17,11 @@ def _path(points):
     return "M" + " L".join(f"{x:g},{y:g}" for x, y in points)
 
 
+def _negated(lay, r) -> bool:
+    ref = lay.nodes[r.wire.dst].decl.fields.get(r.wire.port)
+    return bool(getattr(ref, "negate", False))
+
+
 def render(lay, marked=(), title="") -> str:
     """The SVG document of ``lay``; ``marked`` ids are drawn as overloaded."""
     w, h = lay.width, lay.height
@@ -39,17 +44,17 @@ def render(lay, marked=(), title="") -> str:
     for k, r in enumerate(lay.routes):
         wv = r.wire
         src = lay.nodes[r.src]
+        arrow = "" if _negated(lay, r) else ' marker-end="url(#arrow)"'
         what = " ".join([wv.src] + [t.text for t in src.texts if t.cls == "label"])
         ink = LOGIC_INK if wv.logic else INK
         dash = ' stroke-dasharray="5,3"' if wv.logic else ""
         out.append(f'<path class="wire{" logic" if wv.logic else ""}" id="wire-{k}" '
                    f'data-src="{escape(wv.src)}" data-dst="{wv.dst}" data-port="{wv.port}" '
                    f'data-index="{wv.index}" d="{_path(r.points)}" fill="none" '
-                   f'stroke="{ink}" stroke-width="1.1"{dash} marker-end="url(#arrow)">'
+                   f'stroke="{ink}" stroke-width="1.1"{dash}{arrow}>'
                    f'<title>{escape(what)} to {wv.dst}.{wv.port}</title></path>')
     for r in lay.routes:
-        ref = lay.nodes[r.wire.dst].decl.fields.get(r.wire.port)
-        if getattr(ref, "negate", False):      # !C34: the inversion bubble at the input
+        if _negated(lay, r):                  # !C34: the inversion bubble at the input
             (x0, y0), (x1, y1) = r.points[-2], r.points[-1]
             ux = (x1 > x0) - (x1 < x0)
             uy = (y1 > y0) - (y1 < y0)
