@@ -335,3 +335,18 @@ def test_an_impossible_pot_is_shown_but_other_errors_are_not(write_patch, cli):
                                            "two.patch"))
     assert rc == 2 and out == ""
     assert "unknown element 'A009'" in err and "pot P001 setting 1.5 is outside 0..1" in err
+
+
+def test_pot_sheet_reads_the_patch_wire_list(monkeypatch):
+    """'input from / output to' come from Patch.wires(), the one list the drawing reads."""
+    from eai680.emulator.patchfile import Patch
+
+    patch = eai680.load(str(Path(__file__).resolve().parent.parent / "patches" /
+                            "mass_spring.patch"))
+    rows = {r.id: r for r in sheets.pot_sheet(patch)[0]}
+    assert rows["P001"].outputs == ["A001.in"] and rows["P001"].gains == ["10"]
+    real = Patch.wires
+    monkeypatch.setattr(Patch, "wires",
+                        lambda self: [w for w in real(self) if w.src != "P001"])
+    rows = {r.id: r for r in sheets.pot_sheet(patch)[0]}
+    assert rows["P001"].outputs == [] and "unused" in rows["P001"].flags

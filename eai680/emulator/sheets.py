@@ -21,7 +21,7 @@ import re
 from dataclasses import dataclass, field
 
 from ..blocks import KINDS
-from ..blocks.base import Conn, ExprField, Label, LogicRef
+from ..blocks.base import Conn, ExprField, Label
 from ..errors import PatchErrors, UsageError
 from ..expr import parse_expr
 from .circuit import Circuit
@@ -94,26 +94,15 @@ def substitute_scales(text: str, params: dict) -> str:
 
 
 def consumers(patch: Patch) -> dict:
-    """Source id -> [(consumer id, port, gain text)] for every wire in the patch.
+    """Source id -> [(consumer id, port, gain text)], from the patch's wire list.
 
     The gain is the input's gain for summer, integrator and high-gain inputs, "fb" for a
     feedback path, "ic" for an integrator's IC input, "logic" for comparator logic, else 1.
     """
     out: dict = {}
-
-    def add(src, who, port, gain):
-        out.setdefault(src, []).append((who, port, gain))
-
-    for d in patch.elements:
-        for port, v in d.fields.items():
-            if isinstance(v, tuple) and v and isinstance(v[0], Conn):
-                for c in v:
-                    add(c.src, d.id, port, f"{c.gain:g}")
-            elif isinstance(v, Conn):
-                gain = {"fb": "fb", "ic": "ic"}.get(port, f"{v.gain:g}")
-                add(v.src, d.id, port, gain)
-            elif isinstance(v, LogicRef):
-                add(v.src, d.id, port, "logic")
+    for w in patch.wires():
+        gain = "logic" if w.logic else {"fb": "fb", "ic": "ic"}.get(w.port, f"{w.gain:g}")
+        out.setdefault(w.src, []).append((w.dst, w.port, gain))
     return out
 
 
