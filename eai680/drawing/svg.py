@@ -92,8 +92,11 @@ def _node(node, marked, gains) -> str:
                 out.append(f'<text x="{gx}" y="{y + dy + 2.5}" font-size="7" '
                            f'fill="#555">{g:g}</text>')
     ic = d.fields.get("ic")
-    if ic is not None and hasattr(ic, "expr"):
-        out.append(f'<text x="{x + s.w / 2 + 3}" y="{y + 9}" font-size="7" fill="#333">'
+    if ic is not None and hasattr(ic, "expr"):    # an IC value: written where a wire would enter
+        sx = x + 2 * GRID
+        out.append(f'<line x1="{sx}" y1="{y + 4}" x2="{sx}" y2="{y + 2 * GRID + 2}" '
+                   f'stroke="#111" stroke-width="1.2"/>')
+        out.append(f'<text x="{sx + 3}" y="{y + 9}" font-size="7" fill="#333">'
                    f'IC {escape(ic.expr.text)}</text>')
     mode = d.fields.get("mode")
     if mode is not None:
