@@ -116,14 +116,11 @@ def plot(t, channels, path=None, title=""):
                          "(pip install -e '.[plot]')")
     if not channels:
         raise UsageError("nothing to plot: the run has no labelled variables")
-    import matplotlib
-    if path is not None:
-        matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure   # no pyplot: no global state, no backend to pick
 
     n = len(channels)
-    fig, axes = plt.subplots(n, 1, figsize=(8.5, 1.0 + 1.45 * n), sharex=True, squeeze=False,
-                             layout="constrained")
+    fig = Figure(figsize=(8.5, 1.0 + 1.45 * n), layout="constrained")
+    axes = fig.subplots(n, 1, sharex=True, squeeze=False)
     for ax, ch in zip(axes[:, 0], channels):
         style.paper(ax)
         for element, spans in ch.overloads:
@@ -144,8 +141,6 @@ def plot(t, channels, path=None, title=""):
             fig.savefig(path, dpi=110, facecolor="white")
         except OSError as exc:
             raise UsageError(f"--out {path}: cannot write: {exc.strerror or exc}") from None
-        finally:
-            plt.close(fig)
     return fig
 
 
