@@ -120,6 +120,35 @@ def test_every_wire_runs_from_its_source_to_its_port_round_the_elements(name):
                 assert not _crosses_interior(p, q, n.box), (r.wire, n.id, p, q)
 
 
+def _overlap(p, q, r, s):
+    """Do two axis-parallel segments share a piece of line longer than a point?"""
+    if p[1] == q[1] == r[1] == s[1]:
+        a, b = sorted((p[0], q[0])), sorted((r[0], s[0]))
+    elif p[0] == q[0] == r[0] == s[0]:
+        a, b = sorted((p[1], q[1])), sorted((r[1], s[1]))
+    else:
+        return False
+    return min(a[1], b[1]) > max(a[0], b[0])
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_wires_of_different_sources_never_run_along_each_other_or_over_a_text(name):
+    _, lay, _ = drawn(name)
+    segs = [(r.src, p, q) for r in lay.routes for p, q in zip(r.points, r.points[1:])]
+    for (n1, p, q), (n2, r, s) in itertools.combinations(segs, 2):
+        if n1 != n2:
+            assert not _overlap(p, q, r, s), (n1, n2, p, q)
+    for _, p, q in segs:
+        for t in lay.texts():
+            assert not _crosses_interior(p, q, t.box), (t.text, p, q)
+
+
+def test_overlap_check_can_fail():
+    assert _overlap((0, 0), (10, 0), (5, 0), (20, 0))
+    assert not _overlap((0, 0), (10, 0), (10, 0), (20, 0))
+    assert not _overlap((0, 0), (10, 0), (5, -5), (5, 5))
+
+
 def test_crossing_check_can_fail():
     from eai680.drawing.layout import Box
     box = Box(10, 10, 20, 20)
