@@ -56,12 +56,14 @@ def diagram(patch, case=None, overrides=None, run=None):
                             "peak overload" if over else "peak"))
         return out
 
-    lay = layout(patch, texts_for)
+    title = f"{os.path.basename(patch.path)}, case {values.case or '(none)'}"
+    if run is not None:
+        title += f", peaks of the run in {run.path}"
+    lay = layout(patch, texts_for, title)
     route_all(lay)
     if run is not None:
         marked = marked | {d.id for d in patch.elements if KINDS[d.kind].amplifier
                            and (run.peak(d.id) or 0) > threshold}
-    title = f"{os.path.basename(patch.path)}, case {values.case or '(none)'}"
     return lay, render(lay, marked, title)
 
 

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 from ..blocks.base import REFERENCES
 from .symbols import GRID, Shape, shape, text_width
 
-TITLE_SIZE, TEXT_SIZE = 12, 10
+HEADING_SIZE, TITLE_SIZE, TEXT_SIZE = 14, 12, 10
 GROUP_GAP = 6 * GRID          # between groups, for the wires that leave them
 MARGIN = 8 * GRID             # left and right channels round the whole drawing
 _SECTION_RE = re.compile(r"^\s*#\s*---+\s*(.*?)\s*-*\s*$")
@@ -99,9 +99,11 @@ class Layout:
     width: float = 0
     height: float = 0
     routes: list = field(default_factory=list)   # filled by route.route_all
+    heading: Text | None = None
 
     def texts(self):
-        out = [g.title_text for g in self.groups if g.title_text is not None]
+        out = [self.heading] if self.heading is not None else []
+        out += [g.title_text for g in self.groups if g.title_text is not None]
         for n in self.nodes.values():
             out.extend(n.texts)
         return out
@@ -232,8 +234,9 @@ def _size_block(b, texts_for):
     b.h = _snap(hs + GRID + 4)
 
 
-def layout(patch, texts_for=lambda decl: []) -> Layout:
-    """Place every element of ``patch`` (texts_for(decl) -> [(text, css class)] under it)."""
+def layout(patch, texts_for=lambda decl: [], heading: str = "") -> Layout:
+    """Place every element of ``patch`` (texts_for(decl) -> [(text, css class)] under it),
+    under a ``heading`` line."""
     wires = patch.wires()
     sats = _feedback_satellites(patch, wires)
     sat_of = {v: k for k, v in sats.items()}
@@ -269,6 +272,10 @@ def layout(patch, texts_for=lambda decl: []) -> Layout:
              if block_of[s] != block_of[w.dst]]
     y = GRID * 2
     width = 0
+    if heading:
+        lay.heading = Text(heading, MARGIN - 2 * GRID, y + HEADING_SIZE, HEADING_SIZE, "heading")
+        width = lay.heading.box.x + lay.heading.box.w
+        y += 4 * GRID
     for gi, grp in enumerate(groups):
         ids = [i for i in dict.fromkeys(block_of[i] for i in grp.ids)]
         gb = [blocks[i] for i in ids]

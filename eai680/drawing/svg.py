@@ -32,6 +32,10 @@ def render(lay, marked=(), title="") -> str:
            'markerHeight="6" orient="auto-start-reverse"><path d="M0,0 L8,4 L0,8 z" '
            f'fill="{INK}"/></marker></defs>',
            f'<rect width="{w:g}" height="{h:g}" fill="#fff"/>']
+    if lay.heading is not None:
+        t = lay.heading
+        out.append(f'<text class="heading" x="{t.x:g}" y="{t.y:g}" font-size="{t.size}" '
+                   f'font-weight="bold" fill="#1d2b3a">{escape(t.text)}</text>')
     for g in lay.groups:
         b = g.box
         out.append(f'<rect class="group" x="{b.x:g}" y="{b.y:g}" width="{b.w:g}" '
