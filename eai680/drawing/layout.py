@@ -243,8 +243,11 @@ def layout(patch, texts_for=lambda decl: [], heading: str = "") -> Layout:
     nodes, blocks, block_of = {}, {}, {}
     groups = [Group(t, ids) for t, ids in sections(patch)]
     group_of = {i: g for g, grp in enumerate(groups) for i in grp.ids}
+    ports = {}
+    for w in wires:
+        ports.setdefault(w.dst, []).append((w.port, w.index))
     for d in patch.elements:
-        nodes[d.id] = Node(d.id, d.kind, d, shape(d, mirrored=d.id in sat_of),
+        nodes[d.id] = Node(d.id, d.kind, d, shape(d, ports.get(d.id, []), d.id in sat_of),
                            group=group_of[d.id])
     for d in patch.elements:
         if d.id in sat_of:

@@ -5,9 +5,8 @@ lies on a grid point and every wire can leave or enter it straight. Inputs are o
 left (on the right of a mirrored feedback element), the output on the right, IC and
 feedback inputs on top, logic inputs (ctl, hold, reset) underneath.
 
-The ports themselves come from the kind registry (``eai680.blocks.KINDS``): a field of
-type src, srclist, ref, icin or logic is an input port; only where it sits is decided
-here.
+The ports themselves are the wires' (``Patch.wires()``, read from the kinds' declared
+fields); only where each sits is decided here.
 """
 from __future__ import annotations
 
@@ -15,12 +14,10 @@ from dataclasses import dataclass, field
 from html import escape
 
 from ..blocks import KINDS
-from ..blocks.base import Conn, LogicRef
 
 GRID = 10
 FONT = "DejaVu Sans Mono, Menlo, Consolas, monospace"
 CHAR_W = 0.61          # advance of a monospace character, in font sizes
-PORT_TYPES = ("src", "srclist", "ref", "icin", "logic")
 TOP_PORTS = ("ic", "fb")
 BOTTOM_PORTS = ("ctl", "hold", "reset")
 TRIANGLE_KINDS = ("sum", "int", "hg")
@@ -47,28 +44,14 @@ class Shape:
     limiter: bool = False
 
 
-def input_ports(decl) -> list:
-    """[(port, index)] of one element's connected inputs, in the kind's field order."""
-    out = []
-    for spec in KINDS[decl.kind].fields:
-        if spec.type not in PORT_TYPES:
-            continue
-        v = decl.fields.get(spec.name)
-        conns = v if isinstance(v, tuple) else (v,)
-        for i, c in enumerate(conns):
-            if isinstance(c, (Conn, LogicRef)):
-                out.append((spec.name, i))
-    return out
-
-
 def _round_up(v, step):
     return int(-(-v // step) * step)
 
 
-def shape(decl, mirrored: bool = False) -> Shape:
-    """The outline and ports of one element (mirrored: a feedback element, right to left)."""
+def shape(decl, ports, mirrored: bool = False) -> Shape:
+    """The outline of one element with its connected input ``ports`` [(port, index)]
+    (from the patch's wire list); mirrored: a feedback element, drawn right to left."""
     kind = decl.kind
-    ports = input_ports(decl)
     left = [p for p in ports if p[0] not in TOP_PORTS + BOTTOM_PORTS]
     top = [p for p in ports if p[0] in TOP_PORTS]
     bottom = [p for p in ports if p[0] in BOTTOM_PORTS]
