@@ -17,7 +17,8 @@ code and not a library: see docs/DRAWING.md ("Why our own layout").
 4. Order in a column: barycentre sweeps, starting from file order.
 5. Coordinates: columns as wide as their widest block plus a routing channel that
    grows with the wires crossing it; blocks stacked in order, nudged toward their
-   neighbours; groups stacked top to bottom. Everything sits on the routing grid.
+   neighbours; groups in file order down one column, or two (``_columns``). Everything sits
+   on the routing grid.
 """
 from __future__ import annotations
 
@@ -30,6 +31,8 @@ from .symbols import GRID, Shape, shape, text_width
 HEADING_SIZE, TITLE_SIZE, TEXT_SIZE = 14, 12, 10
 GROUP_GAP = 6 * GRID          # between groups, for the wires that leave them
 MARGIN = 8 * GRID             # left and right channels round the whole drawing
+COLUMN_GAP = 12 * GRID        # between two columns of groups, for the wires between them
+COLUMN_RATIO = 2.0            # two columns when one would be this many times taller than wide
 _SECTION_RE = re.compile(r"^\s*#\s*---+\s*(.*?)\s*-*\s*$")
 
 
@@ -273,30 +276,70 @@ def layout(patch, texts_for=lambda decl: [], heading: str = "") -> Layout:
     lay = Layout(nodes, groups, placed_wires)
     edges = [(block_of[s], block_of[w.dst]) for w, s in placed_wires
              if block_of[s] != block_of[w.dst]]
-    y = GRID * 2
-    width = 0
+    top = GRID * 2
     if heading:
-        lay.heading = Text(heading, MARGIN - 2 * GRID, y + HEADING_SIZE, HEADING_SIZE, "heading")
-        width = lay.heading.box.x + lay.heading.box.w
-        y += 4 * GRID
-    for gi, grp in enumerate(groups):
+        lay.heading = Text(heading, MARGIN - 2 * GRID, top + HEADING_SIZE, HEADING_SIZE,
+                           "heading")
+        top += 4 * GRID
+    members = []
+    for grp in groups:       # each group placed at (MARGIN, 0), moved into its column below
         ids = [i for i in dict.fromkeys(block_of[i] for i in grp.ids)]
         gb = [blocks[i] for i in ids]
         local = [(a, b) for a, b in edges if a in ids and b in ids]
         _layers(gb, local)
         _order(gb, local)
         title_h = 2 * GRID + (2 * GRID if grp.title else 0)
-        gw, gh = _coordinates(gb, local, edges, MARGIN, y + title_h, texts_for)
-        grp.box = Box(MARGIN - GRID * 2, y, gw + 4 * GRID, gh + title_h + GRID)
+        gw, gh = _coordinates(gb, local, edges, MARGIN, title_h, texts_for)
+        grp.box = Box(MARGIN - GRID * 2, 0, gw + 4 * GRID, gh + title_h + GRID)
         if grp.title:
-            grp.title_text = Text(grp.title, MARGIN - GRID, y + TITLE_SIZE + 4, TITLE_SIZE,
+            grp.title_text = Text(grp.title, MARGIN - GRID, TITLE_SIZE + 4, TITLE_SIZE,
                                   "group-title")
             grp.box.w = max(grp.box.w, _snap(grp.title_text.box.w + 3 * GRID))
-        width = max(width, grp.box.x + grp.box.w)
-        y = _snap(grp.box.y + grp.box.h + GROUP_GAP)
+        members.append([n for b in gb for n in (b.main, b.sat) if n is not None])
+    width, height = _columns(groups, members, top)
+    if lay.heading is not None:
+        width = max(width, lay.heading.box.x + lay.heading.box.w)
     lay.width = _snap(width + MARGIN)
-    lay.height = y - GROUP_GAP + 2 * GRID
+    lay.height = height + 2 * GRID
     return lay
+
+
+def _columns(groups, members, top):
+    """Stack the groups in file order in one column, or two when one would be tall and
+    narrow (split where the columns' heights are most even); returns (right, bottom)."""
+    heights = [g.box.h + GROUP_GAP for g in groups]
+    widest = max(g.box.w for g in groups)
+    split = len(groups)
+    if sum(heights) > COLUMN_RATIO * widest and len(groups) > 1:
+        split = min(range(1, len(groups)),
+                    key=lambda k: max(sum(heights[:k]), sum(heights[k:])))
+    x, right, bottom = 0, 0, top
+    for col in (range(0, split), range(split, len(groups))):
+        if not col:
+            continue
+        y = top
+        for k in col:
+            _shift(groups[k], members[k], x, y)
+            y = _snap(y + heights[k])
+            right = max(right, groups[k].box.x + groups[k].box.w)
+        bottom = max(bottom, y - GROUP_GAP)
+        x = _snap(right - MARGIN + 2 * GRID + COLUMN_GAP)
+    return right, bottom
+
+
+def _shift(grp, nodes, dx, dy):
+    """Move a placed group (its box, title, symbols and their texts) by (dx, dy)."""
+    grp.box.x += dx
+    grp.box.y += dy
+    if grp.title_text is not None:
+        grp.title_text.x += dx
+        grp.title_text.y += dy
+    for n in nodes:
+        n.x += dx
+        n.y += dy
+        for t in n.texts:
+            t.x += dx
+            t.y += dy
 
 
 def _layers(gb, local):
