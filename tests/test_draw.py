@@ -55,6 +55,24 @@ def drawn(name):
     return patch, lay, svg
 
 
+@pytest.mark.parametrize("name", ALL)
+def test_groups_read_in_file_order_down_then_across(name):
+    _, lay, _ = drawn(name)
+    boxes = [g.box for g in lay.groups]
+    for a, b in zip(boxes, boxes[1:]):
+        assert (b.x == a.x and b.y >= a.y + a.h) or b.x >= a.x + a.w, (a, b)
+    for a, b in itertools.combinations(boxes, 2):
+        assert not a.overlaps(b)
+    assert all(b.x + b.w <= lay.width and b.y + b.h <= lay.height for b in boxes)
+
+
+def test_the_copying_system_is_two_columns():
+    _, lay, _ = drawn("copying_system.patch")
+    xs = sorted({g.box.x for g in lay.groups})
+    assert len(xs) == 2
+    assert lay.width < lay.height * 2 and lay.height < lay.width * 2   # not a strip
+
+
 def test_every_kind_of_the_registry_is_drawn_here():
     from eai680.blocks import KINDS
     patch, _, _ = drawn("every kind")
