@@ -94,6 +94,8 @@ def test_svg_parses_and_has_every_element_once_and_every_wire(name):
                          for p in root.iter(SVG + "path") if "wire" in p.get("class", ""))
     want = sorted((w.src, w.dst, w.port, w.index) for w in patch.wires())
     assert drawn_wires == want
+    ids = [e.get("id") for e in root.iter() if e.get("id")]
+    assert len(ids) == len(set(ids))
 
 
 @pytest.mark.parametrize("name", ALL)
