@@ -310,3 +310,41 @@ def test_committed_drawing_is_current():
     from tests.conftest import ROOT
     _, _, svg = drawn("copying_system.patch")
     assert (ROOT / "docs" / "copying_system.svg").read_text() == svg
+
+
+def _check_layout(lay, patch):
+    """The geometric promises of the drawing, for any patch."""
+    assert sorted(n for n in lay.nodes if not n.startswith("REF")) == \
+        sorted(d.id for d in patch.elements)
+    assert len(lay.routes) == len(patch.wires())
+    for a, b in itertools.combinations(lay.nodes.values(), 2):
+        assert not a.box.overlaps(b.box), (a.id, b.id)
+    for a, b in itertools.combinations(lay.texts(), 2):
+        assert not a.box.overlaps(b.box), (a.text, b.text)
+    for r in lay.routes:
+        assert r.points[0] == lay.nodes[r.src].port("out")[:2]
+        assert r.points[-1] == lay.nodes[r.wire.dst].port((r.wire.port, r.wire.index))[:2]
+        for p, q in zip(r.points, r.points[1:]):
+            assert p[0] == q[0] or p[1] == q[1]
+            for n in lay.nodes.values():
+                assert not _crosses_interior(p, q, n.box), (r.wire, n.id)
+
+
+def test_random_circuits_are_drawn_keeping_every_promise():
+    """Random circuits (the fuzz tests' generator) that compile are drawn, and hold."""
+    from hypothesis import given
+    from eai680.errors import PatchErrors
+    from tests.test_fuzz import circuit, fuzz
+
+    @fuzz(30, shrink=False)
+    @given(circuit())
+    def check(text):
+        patch = parse_text(text, "random.patch")
+        try:
+            lay, svg = diagram(patch)
+        except PatchErrors:
+            return                      # refused with its errors, as a bad patch should be
+        ET.fromstring(svg)
+        _check_layout(lay, patch)
+
+    check()
