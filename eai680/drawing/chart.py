@@ -17,7 +17,7 @@ import numpy as np
 
 from ..blocks.base import FieldSpec, FieldParseError, parse_field
 from ..emulator.report import TRACE_FIXED
-from ..emulator.resolve import MACHINE_DEFAULTS
+from ..emulator import settings
 from ..errors import UsageError
 from ..thesis import plot as style
 
@@ -90,7 +90,7 @@ def from_dir(rd, names=None):
             if _ELEMENT_COLUMN.match(n):
                 break
             labels.append(n)
-    thr = MACHINE_DEFAULTS["overload"]
+    thr = settings.DEFAULTS["overload"]
     t = rd.columns["t"]
     over = {}
     for o in rd.overloads:
