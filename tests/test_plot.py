@@ -86,7 +86,8 @@ def test_units_recorded_with_the_run_label_the_axes(over, tmp_path):
     (d / "trace.units.csv").write_text(
         "column,unit,what\nT,s,computer time\nt,s,problem time\n"
         "x,in,problem variable [x/2] on A001\ny,psi,problem variable [-y/4] on A002\n"
-        "z,,problem variable [z/1] on P002\nA001,MU,output of A001\n")
+        "z,,problem variable [z/1] on P002\nA001,MU,output of A001\nA002,MU,output of A002\n"
+        "P001,MU,output of P001\nP002,MU,output of P002\n")
     rd = read_run_dir(str(d))
     assert rd.labels == ["x", "y", "z"]
     fig = chart.plot(*chart.from_dir(rd), tmp_path / "u.png")
@@ -94,6 +95,15 @@ def test_units_recorded_with_the_run_label_the_axes(over, tmp_path):
     (d / "trace.units.csv").write_text("column,unit,what\nnope,in,problem variable\n")
     with pytest.raises(eai680.errors.UsageError, match="trace.units.csv:2: column 'nope'"):
         read_run_dir(str(d))
+
+
+def test_a_shipped_patch_plots_with_the_units_of_its_trace(tmp_path, cli):
+    p = PATCHES / "bouncing_ball.patch"       # [y/1] m, [-v/5] m/s, [a_c/500] m/s^2
+    assert cli("run", p, "--until", "0.5", "--out", tmp_path)[0] == 0
+    want = ["v (m/s)", "y (m)", "a_c (m/s^2)"]   # in the trace's order
+    fig = chart.plot(*chart.from_dir(read_run_dir(str(tmp_path))))
+    assert [ax.get_ylabel() for ax in fig.axes] == want
+    assert [ax.get_ylabel() for ax in eai680.run(str(p), until=0.5).plot().axes] == want
 
 
 def test_plot_command_png_and_svg(cli, over, tmp_path):

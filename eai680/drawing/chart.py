@@ -16,8 +16,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..blocks.base import FieldSpec, FieldParseError, parse_field
-from ..emulator.report import TRACE_FIXED
 from ..emulator import settings
+from ..emulator.report import TRACE_FIXED, TraceLayout
 from ..errors import UsageError
 from ..thesis import plot as style
 
@@ -70,15 +70,10 @@ def from_run(run, names=None):
         name = label_name(o.label) if o.label else None
         if name:
             over.setdefault(name, []).append((o.element, intervals(run.t, run.mu(o.element), thr)))
-    chans = [Channel(n, run.trace(n), _unit(run, n), over.get(n, []))
+    units = TraceLayout(model).label_units        # the trace's own units, one home
+    chans = [Channel(n, run.trace(n), units.get(n, ""), over.get(n, []))
              for n in _pick(run.labels, names, model.patch.path)]
     return run.t, chans
-
-
-def _unit(run, name) -> str:
-    """The unit of a labelled variable where the run knows it."""
-    unit = getattr(run, "unit", None)
-    return unit(name) if callable(unit) else ""
 
 
 def from_dir(rd, names=None):

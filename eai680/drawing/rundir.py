@@ -15,13 +15,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..emulator.files import read_bytes
-from ..emulator.report import OVERLOAD_COLUMNS, TRACE_FIXED
+from ..emulator.report import OVERLOAD_COLUMNS, TRACE_FIXED, UNITS_COLUMNS, UNITS_FILE
 from ..errors import UsageError
 
 MAX_BYTES = 500_000_000
-UNITS_FILE = "trace.units.csv"
-UNITS_COLUMNS = ("column", "unit", "what")
-LABEL_WHAT = "problem variable"     # how trace.units.csv describes a labelled variable
+MU_UNIT = "MU"                      # trace.units.csv's unit of an element output
 
 
 @dataclass
@@ -123,11 +121,11 @@ def _read_units(rd, up):
     for line, r in body:
         if len(r) < 3:
             raise UsageError(f"{up}:{line}: expected {len(UNITS_COLUMNS)} fields, found {len(r)}")
-        column, unit, what = r[:3]
+        column, unit = r[0], r[1]
         if column not in rd.columns:
             raise UsageError(f"{up}:{line}: column {column!r} is not in trace.csv")
         rd.units[column] = unit
-        if what.startswith(LABEL_WHAT):
+        if column not in TRACE_FIXED and unit != MU_UNIT:
             labels.append(column)
     rd.labels = labels
 
