@@ -21,6 +21,8 @@ MAX_SEGMENTS = 10   # the diode function generator's segments (11 breakpoints)
 class FnGroup(Group):
     """Function generators of one level: the latched segment of each, as one operation."""
 
+    VARIANT = ("x_s", "y_s", "slope")
+
     def __init__(self, els, n_sig, machine):
         super().__init__(els, n_sig, machine)
         n, nb = len(els), max(len(e.points) for e in els)

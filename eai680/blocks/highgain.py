@@ -29,6 +29,8 @@ DOMAIN_TOL = 1e-9  # MU: a square-root input this far below 0 is a real sign fau
 class _Forms(Group):
     """Square-root and division forms: S = W @ y, scaled by c = k_m / g_fb."""
 
+    VARIANT = ("c",)
+
     def __init__(self, els, n_sig, machine):
         super().__init__(els, n_sig, machine)
         W = np.zeros((len(els), n_sig))
@@ -45,11 +47,11 @@ class SqrtGroup(_Forms):
     def raw(self, y, take):
         return -np.sqrt(np.maximum(self.c * (y @ self.WT), 0.0))
 
-    def domain_margins(self, y, sqrt=True):
+    def margins(self, y, sqrt=True):
         if not sqrt:
-            return []
+            return None
         dom = self.c * (y @ self.WT)
-        return [(el.id, self.FAULT, v, -v - DOMAIN_TOL) for el, v in zip(self.els, dom)]
+        return dom, -dom - DOMAIN_TOL
 
 
 class DivGroup(_Forms):
@@ -63,8 +65,9 @@ class DivGroup(_Forms):
         with np.errstate(divide="ignore", invalid="ignore"):
             return self.c * (y @ self.WT) / take(self.vi)
 
-    def domain_margins(self, y, sqrt=True):
-        return [(el.id, self.FAULT, v, v) for el, v in zip(self.els, y[self.vi])]
+    def margins(self, y, sqrt=True):
+        v = y[..., self.vi]
+        return v, v
 
 
 @dataclass(eq=False)

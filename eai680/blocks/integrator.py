@@ -31,7 +31,7 @@ class TrackGroup(Group):
         self.sign = np.array([e.ic_sign for e in els])
 
     def evaluate(self, y, aux, circ, batched):
-        on = circ.ic_active[self.state]
+        on = circ.ic_active[..., self.state]
         if on.any():
             at = (Ellipsis, self.idx) if batched else self.idx
             src = y[..., self.ic] if batched else y[self.ic]

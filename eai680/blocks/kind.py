@@ -155,6 +155,11 @@ class Group:
     """
 
     FAULT = ""   # message of a domain fault ("... {:.6g} ..."), for kinds with a domain
+    #: The float arrays (one entry per element) that hold numbers or a latched state and
+    #: so may differ between the variants of a sweep; every other array is structure.
+    #: A sweep's batch stacks these on a leading variant axis (emulator/batch.py); the
+    #: evaluation below then broadcasts over that axis unchanged.
+    VARIANT: ClassVar[tuple] = ()
 
     def __init__(self, els, n_sig, machine):
         self.els = els
@@ -176,10 +181,19 @@ class Group:
         at = (Ellipsis, self.idx) if batched else self.idx
         aux[at] = raw
         if self.clip > 0:
-            bits = circ.bits
-            raw = np.where(bits[self.hi], self.clip, np.where(~bits[self.lo], -self.clip, raw))
+            bits = circ.bits          # (n_surf,) or, in a sweep's batch, (variants, n_surf)
+            raw = np.where(bits[..., self.hi], self.clip,
+                           np.where(~bits[..., self.lo], -self.clip, raw))
         y[at] = raw
 
+    def margins(self, y, sqrt=True):
+        """(values, margins) of the domain checks at signals y, each (..., n_elements),
+        or None for kinds without a domain; margin >= 0 is a fault."""
+        return None
+
     def domain_margins(self, y, sqrt=True):
-        """[(element id, FAULT, value, margin)]; margin >= 0 is a fault."""
-        return []
+        """[(element id, FAULT, value, margin)] at one state y; margin >= 0 is a fault."""
+        m = self.margins(y, sqrt)
+        if m is None:
+            return []
+        return [(el.id, self.FAULT, v, g) for el, v, g in zip(self.els, *m)]

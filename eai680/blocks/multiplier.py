@@ -11,6 +11,8 @@ from .pot import pot_feedback
 
 
 class MultiplierGroup(Group):
+    VARIANT = ("c",)
+
     def __init__(self, els, n_sig, machine):
         super().__init__(els, n_sig, machine)
         self.xi = np.array([e.ins[0][0] for e in els], dtype=int)

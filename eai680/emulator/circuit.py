@@ -1,19 +1,79 @@
 """Numeric evaluation of a compiled circuit: the right-hand side the stepper calls.
 
 With every regime bit latched (comparator states, limiter and absolute-value sides),
-the linear elements of one level form a linear map: their outputs are K_p @ y, one
-matrix product per level, rebuilt only when a bit changes (a located event). Between
-levels, the nonlinear elements (multipliers, square-root and division forms, function
-generators) are evaluated as one vectorised numpy operation per kind.
+the linear elements of one level form a linear map of the signals set before them.
+``set_bits`` condenses it: walking the level's linear elements in evaluation order, each
+element's row has the rows of the same-level elements it reads substituted in, so every
+output becomes a short row over integrator outputs, the reference and earlier levels'
+outputs. Evaluating a level is then one gather, one multiply and one segmented sum over
+the condensed entries (``Rows``): its cost grows with the connections, not with the
+square of the signal count. The integrator inputs (D) and the switching surfaces (S)
+are kept as Rows too. Between levels, the nonlinear elements (multipliers, square-root
+and division forms, function generators) are evaluated as one numpy operation per kind.
 
 Arrays use the last axis for signals, so a leading batch axis is possible for the
-state; the matrices are per-case here (a sweep of pot settings would stack them).
+state; a sweep's batch (batch.py) also stacks the coefficients per variant.
 """
 from __future__ import annotations
 
 import numpy as np
 
 from ..blocks.kind import ONE
+
+
+class Rows:
+    """A sparse linear map: out[..., i] = sum_k coef[..., k] * v[..., src[k]], k in row i.
+
+    ``entries`` are (row, source, coefficient) grouped by row in increasing order; a
+    row without entries gets one of coefficient 0 so the segmented sum (reduceat) sees
+    every row. ``coef`` may carry a leading variant axis (a sweep), the pattern
+    (``src``, ``starts``) is shared.
+    """
+
+    def __init__(self, n_rows, entries):
+        rows = [r for r, _, _ in entries]
+        if any(b < a for a, b in zip(rows, rows[1:])):
+            entries = sorted(entries, key=lambda e: e[0])
+        have = {r for r, _, _ in entries}
+        if len(have) < n_rows:
+            entries = sorted(list(entries) + [(r, ONE, 0.0) for r in range(n_rows)
+                                              if r not in have], key=lambda e: e[0])
+        self.n_rows = n_rows
+        self.row = np.array([r for r, _, _ in entries], dtype=int)
+        self.src = np.array([s for _, s, _ in entries], dtype=int)
+        self.coef = np.array([c for _, _, c in entries], dtype=float)
+        self.starts = np.flatnonzero(np.r_[True, self.row[1:] != self.row[:-1]]) \
+            if len(entries) else np.zeros(0, dtype=int)
+
+    @classmethod
+    def from_dense(cls, M):
+        r, c = np.nonzero(M)
+        return cls(M.shape[0], list(zip(r.tolist(), c.tolist(), M[r, c].tolist())))
+
+    def apply(self, v, coef=None):
+        """The map applied to v (..., n_src); ``coef`` overrides the coefficients."""
+        if not self.n_rows:
+            return np.zeros(v.shape[:-1] + (0,))
+        c = self.coef if coef is None else coef
+        return np.add.reduceat(c * v[..., self.src], self.starts, axis=-1)
+
+
+def condense(lin, bits):
+    """(row, source, coefficient) entries of one level's linear elements (in evaluation
+    order) under latched ``bits``: each row over signals outside the level."""
+    local, entries = {}, []
+    for i, el in enumerate(lin):
+        acc = {}
+        for s, c in el.row(bits):
+            sub = local.get(s)
+            if sub is None:
+                acc[s] = acc.get(s, 0.0) + c
+            else:
+                for s2, c2 in sub.items():
+                    acc[s2] = acc.get(s2, 0.0) + c * c2
+        local[el.sig] = acc
+        entries.extend((i, s, c) for s, c in acc.items())
+    return entries
 
 
 class Circuit:
@@ -24,16 +84,11 @@ class Circuit:
         n = model.n_sig
         self.n_sig = n
         self.int_sig = np.array([el.sig for el in model.integrators], dtype=int)
-        self.D = model.D
+        self.D = Rows.from_dense(model.D)
         ns = len(model.surfaces)
-        n_ext = 2 * n + len(model.integrators)
-        self.S = np.zeros((ns, n_ext))
-        self.off0 = np.zeros(ns)
-        self.off1 = np.zeros(ns)
-        for i, s in enumerate(model.surfaces):
-            for j, c in s.row:
-                self.S[i, j] += c
-            self.off0[i], self.off1[i] = s.off0, s.off1
+        self.S = Rows(ns, [(i, j, c) for i, s in enumerate(model.surfaces) for j, c in s.row])
+        self.off0 = np.array([s.off0 for s in model.surfaces], dtype=float)
+        self.off1 = np.array([s.off1 for s in model.surfaces], dtype=float)
         machine = model.values.machine
         self.groups = []
         for lin, nl in model.levels:
@@ -42,36 +97,19 @@ class Circuit:
         self.all_groups = [g for _, _, gs in self.groups for g in gs]
         self.ic_active = np.zeros(len(model.integrators), dtype=bool)
         self.bits = None
-        self.KT = None
-        self.DT = np.ascontiguousarray(self.D.T)
-        self.ST = np.ascontiguousarray(self.S.T)
+        self.lin = None
 
     # ---------------------------------------------------------------- regimes
     def set_bits(self, bits):
-        """Latch regime bits: rebuild the per-level linear maps from every linear
+        """Latch regime bits: condense the per-level linear maps from every linear
         element's row, let the groups latch theirs, and ask each integrator whether it
         integrates (opmask) and whether it is in IC (ic_active)."""
         bits = np.asarray(bits, dtype=bool)
         if self.bits is not None and np.array_equal(bits, self.bits):
             return
         self.bits = bits.copy()
-        n = self.n_sig
-        Ks = []
-        for lin, lin_idx, _ in self.groups:
-            if not lin:
-                Ks.append(None)
-                continue
-            pos = {el.sig: i for i, el in enumerate(lin)}
-            A = np.zeros((len(lin), len(lin)))
-            C = np.zeros((len(lin), n))
-            for i, el in enumerate(lin):
-                for s, c in el.row(bits):
-                    if s in pos:
-                        A[i, pos[s]] += c
-                    else:
-                        C[i, s] += c
-            Ks.append(np.ascontiguousarray(np.linalg.solve(np.eye(len(lin)) - A, C).T))
-        self.KT = Ks
+        self.lin = [Rows(len(lin), condense(lin, bits)) if lin else None
+                    for lin, _, _ in self.groups]
         for g in self.all_groups:
             g.set_bits(bits)
         self.opmask = np.array([el.operating(bits) for el in self.m.integrators], dtype=float)
@@ -99,9 +137,9 @@ class Circuit:
         else:
             y[ONE] = 1.0
             y[self.int_sig] = x
-        for (lin, lin_idx, groups), KT in zip(self.groups, self.KT):
-            if KT is not None:
-                y[(Ellipsis, lin_idx) if batched else lin_idx] = y @ KT
+        for (lin, lin_idx, groups), rows in zip(self.groups, self.lin):
+            if rows is not None:
+                y[(Ellipsis, lin_idx) if batched else lin_idx] = rows.apply(y)
             for g in groups:
                 g.evaluate(y, aux, self, batched)
         return y, aux
@@ -109,14 +147,14 @@ class Circuit:
     def deriv(self, x):
         """(integrator derivatives, signals, raw nonlinear outputs, raw integrator inputs)."""
         y, aux = self.signals(x)
-        rd = y @ self.DT
+        rd = self.D.apply(y)
         return rd * self.opmask, y, aux, rd
 
     def surface_values(self, y, aux, rd):
         if not len(self.off0):
             return np.zeros(y.shape[:-1] + (0,))
         ext = np.concatenate((y, aux, rd), axis=-1)
-        return ext @ self.ST + np.where(self.bits, self.off1, self.off0)
+        return self.S.apply(ext) + np.where(self.bits, self.off1, self.off0)
 
     def consistent_bits(self, x, bits=None, max_iter=20):
         """Bits that agree with the surfaces at state x (the start of a run, or static test).
@@ -131,7 +169,7 @@ class Circuit:
             _, y, aux, rd = self.deriv(x)
             ext = np.concatenate((y, aux, rd))
             mid = self.off0 / 2 + self.off1 / 2   # (no overflow for levels near 1e308)
-            new = (ext @ self.ST + mid) > 0 if ns else bits
+            new = (self.S.apply(ext) + mid) > 0 if ns else bits
             if np.array_equal(new, bits):
                 return bits
             bits = new
