@@ -1,0 +1,542 @@
+"""The batch stepper: every variant of a sweep advanced together, each on its own clock.
+
+Each variant keeps its own computer time T, step size h, error control, regime bits,
+events, overload tracking and samples; what is shared is the numpy call: one attempted
+Dormand-Prince 5(4) step of every unfinished variant per iteration, the stages evaluated
+by one BatchCircuit call over all of them. The rules are those of a single run
+(solver.py's module docstring, the same tableau and tuning constants): a step is
+accepted by its own variant's scaled RMS error; surfaces, overloads and domains are
+checked at the middle and the end of every accepted step and crossings are located on
+that variant's own interpolant (the searches run over all (variant, surface) pairs at
+once). So each variant takes the steps its single run would take, and its results agree
+with that run within the solver's tolerance.
+
+Why not one shared step with per-variant error control: the variants' events fall at
+different instants (a comparator of one variant flips while another's does not), and a
+shared step would have to stop at every event of every variant, so 1000 variants with a
+handful of events each would cost thousands of extra steps for all of them.
+
+A variant that faults (a square-root input below zero, a step-size underflow, a
+non-finite output) or halts at an overload stops there and is reported; the others go on.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import RunFault
+from .solver import (_A, _B, _E, _P, EVENT_XTOL, GOLDEN, GROW_MAX, MAX_EVENT_CASCADE,
+                     MAX_STEP_SAMPLES, MAX_STEPS, ORDER_EXP, PEAK_ITERATIONS, SAFETY,
+                     SHRINK_MIN, Overload, RunResult)
+
+_AM = [np.array(a) for a in _A]
+LOCATE_ITERATIONS = 200   # as the single run's regula falsi
+
+
+@dataclass
+class VariantRun:
+    """What one variant of a batch produced (RunResult's fields, and a fault if any)."""
+
+    model: object
+    peaks: np.ndarray
+    final: np.ndarray             # the signals at the last instant (end, halt or fault), MU
+    overloads: list
+    events: list
+    stats: dict
+    halted: tuple | None = None
+    fault: RunFault | None = None
+    T: np.ndarray | None = None   # samples, when traces were asked for
+    Y: np.ndarray | None = None
+    extra: dict = field(default_factory=dict)
+
+    def result(self) -> RunResult:
+        """As a single run's RunResult (traces required)."""
+        return RunResult(self.model, self.T, self.Y, self.peaks, self.overloads, self.events,
+                         self.stats, self.halted)
+
+
+def _dense(x0, h, K, theta):
+    """Rows of the 4th-order dense output: x0 (b, n), h (b,), K (7, b, n), theta (b,)."""
+    th = np.stack([theta, theta ** 2, theta ** 3, theta ** 4], axis=-1)   # (b, 4)
+    w = th @ _P.T                                                            # (b, 7)
+    return x0 + h[:, None] * np.einsum("sb,sbn->bn", w.T, K)
+
+
+def _locate(fun, old, n):
+    """Vectorised Illinois regula falsi of solver._locate over n independent searches:
+    where fun (theta per search -> value per search) leaves the side of its bit."""
+    a, b = np.zeros(n), np.ones(n)
+    fa, fb = fun(a), fun(b)
+    side = np.zeros(n, dtype=int)
+    for _ in range(LOCATE_ITERATIONS):
+        live = (b - a) > EVENT_XTOL
+        if not live.any():
+            break
+        m = 0.5 * (a + b)
+        with np.errstate(all="ignore"):
+            r = b - fb * (b - a) / (fb - fa)
+        use = np.isfinite(fa) & np.isfinite(fb) & (fa != fb) & (a < r) & (r < b)
+        m = np.where(use, r, m)
+        fm = fun(m)
+        new = np.where(old, fm < 0, fm > 0)
+        to_b, to_a = live & new, live & ~new
+        fa = np.where(to_b & (side == 1), fa * 0.5, fa)
+        fb = np.where(to_a & (side == -1), fb * 0.5, fb)
+        b, fb = np.where(to_b, m, b), np.where(to_b, fm, fb)
+        a, fa = np.where(to_a, m, a), np.where(to_a, fm, fa)
+        side = np.where(to_b, 1, np.where(to_a, -1, side))
+    return b
+
+
+class BatchStepper:
+    """One run of every variant of a BatchCircuit (see the module docstring)."""
+
+    def __init__(self, bc, keep_traces=False, progress=None):
+        self.bc, self.keep, self.progress = bc, keep_traces, progress
+        models = bc.models
+        B = self.B = bc.n_var
+        mach = [m.values.machine for m in models]
+
+        def col(f):
+            return np.array([f(m, mc) for m, mc in zip(models, mach)], dtype=float)
+
+        self.T_end = col(lambda m, mc: m.until_T)
+        self.sT = col(lambda m, mc: m.sample_T)
+        self.rtol, self.atol = col(lambda m, mc: mc["rtol"]), col(lambda m, mc: mc["atol"])
+        self.max_step = col(lambda m, mc: mc["max_step"] if mc["max_step"] > 0
+                            else MAX_STEP_SAMPLES * m.sample_T)
+        self.thr = col(lambda m, mc: mc["overload"])
+        self.halt = col(lambda m, mc: mc["halt"]) > 0
+        self.check_sqrt = col(lambda m, mc: mc["sqrt_negative"]) == 0
+        self.ts = col(lambda m, mc: m.time_scale)
+        self.amps = models[0].amplifiers
+        self.names = models[0].signals
+        n_amp = len(self.amps)
+        # samples: k * sample_T for k < n_grid, then T_end when it is off the grid
+        self.n_grid = np.floor(self.T_end / self.sT + 1e-9).astype(int) + 1
+        last = (self.n_grid - 1) * self.sT
+        self.n_tot = self.n_grid + (self.T_end - last > 1e-9 * self.sT)
+        self.k_next = np.ones(B, dtype=int)
+        self.x = np.array([m.x0 for m in models], dtype=float).reshape(B, bc.n_int)
+        self.T = np.zeros(B)
+        for v, m in enumerate(models):
+            bc.set_bits(v, bc.circs[v].consistent_bits(self.x[v]))
+        with np.errstate(all="ignore"):
+            self.f0, y0, _, _ = bc.deriv(self.x)
+        self.y_prev, self.y_last = y0, y0.copy()
+        if self.keep:
+            self.off = np.r_[0, np.cumsum(self.n_tot)[:-1]]
+            self.Ybuf = np.full((int(self.n_tot.sum()), bc.n_sig), np.nan)
+            self.Ybuf[self.off] = y0
+        self.peaks = np.abs(y0)
+        self.over = np.abs(y0[:, self.amps]) > self.thr[:, None]
+        self.first_T = np.where(self.over, 0.0, np.nan)
+        self.time_over = np.zeros((B, n_amp))
+        self.over_since = np.where(self.over, 0.0, np.nan)
+        self.events = [[] for _ in range(B)]
+        self.halted = [None] * B
+        self.fault = [None] * B
+        self.done = np.zeros(B, dtype=bool)
+        self.T_stop = np.full(B, np.nan)          # a halted run's last sample time
+        self.steps = np.zeros(B, dtype=int)
+        self.rejected = np.zeros(B, dtype=int)
+        self.n_events = np.zeros(B, dtype=int)
+        self.nfev = np.ones(B, dtype=int)
+        for v in range(B):
+            if not np.isfinite(y0[v]).all():
+                self._fail(v, 0.0, self.names[int(np.argmax(~np.isfinite(y0[v])))],
+                           "output is not a finite number")
+        self._domain_at(np.arange(B), np.zeros(B), y0)
+        for v in np.flatnonzero(self.halt & self.over.any(axis=1) & ~self.done):
+            self.halted[v] = (self.names[self.amps[int(np.argmax(self.over[v]))]], 0.0)
+            self.done[v] = True
+            self.T_stop[v] = 0.0
+
+    # ---------------------------------------------------------------- faults
+    def _fail(self, v, T, who, message):
+        if self.fault[v] is None and self.halted[v] is None:
+            self.fault[v] = RunFault(who, T, T / self.ts[v], message)
+            self.done[v] = True
+
+    def _domain_at(self, g, T_at, y):
+        """Fault the variants g whose domain checks fail at signals y (one row each)."""
+        m = self.bc.margins(y, g, self.check_sqrt[g])
+        if m is None:
+            return np.zeros(len(g), dtype=bool)
+        vals, margs, who = m
+        bad = (margs >= 0).any(axis=1)
+        for r in np.flatnonzero(bad):
+            j = int(np.argmax(margs[r] >= 0))
+            eid, msg = who[j]
+            hint = ("; the real circuit latches up (machine setting sqrt_negative=1 makes a "
+                    "square root of a negative input output 0)" if "square-root" in msg
+                    else "; the real circuit latches up")
+            self._fail(g[r], float(T_at[r]), eid, msg.format(vals[r, j]) + hint)
+        return bad
+
+    def _violation(self, y, g):
+        m = self.bc.margins(y, g, self.check_sqrt[g])
+        if m is None:
+            return np.full(len(g), -np.inf)
+        return m[1].max(axis=1)
+
+    def _sig_at(self, g, x, h, K, theta):
+        return self.bc.signals(_dense(x, h, K, theta), g)[0]
+
+    # ----------------------------------------------------------------- loop
+    def run(self):
+        bc, B = self.bc, self.B
+        h = np.minimum(np.minimum(self.max_step, self.sT), self.T_end)
+        if bc.n_int:
+            with np.errstate(all="ignore"):
+                d1 = np.sqrt(np.mean((self.f0 / (self.atol[:, None] + self.rtol[:, None]
+                                                 * np.abs(self.x))) ** 2, axis=1))
+            h = np.where(d1 > 0, np.minimum(h, 0.01 / np.where(d1 > 0, d1, 1.0)), h)
+        self.h = np.maximum(h, 1e-12 * np.maximum(self.T_end, 1.0))
+        t0, shown = time.monotonic(), -1.0
+        with np.errstate(all="ignore"):
+            while True:
+                self.done |= self.T >= self.T_end * (1 - 1e-15)
+                r = np.flatnonzero(~self.done)
+                if not len(r):
+                    break
+                self._iteration(r)
+                if self.progress is not None and time.monotonic() - shown > 0.2:
+                    shown = time.monotonic()
+                    frac = np.where(self.done, 1.0, np.minimum(self.T / self.T_end, 1.0))
+                    self.progress(float(frac.mean()), int(self.done.sum()), B, shown - t0)
+        return [self._result(v) for v in range(B)]
+
+    def _iteration(self, r):
+        bc = self.bc
+        n = bc.n_int
+        idx = None if len(r) == self.B else r
+        x, T = self.x[r], self.T[r]
+        over_steps = (self.steps[r] + self.rejected[r]) > MAX_STEPS
+        for v in r[over_steps]:
+            self._fail(v, float(self.T[v]), "solver", f"more than {MAX_STEPS} steps; is the "
+                       "circuit unstable or the tolerance too tight?")
+        h = np.minimum(np.minimum(self.h[r], self.max_step[r]), self.T_end[r] - T)
+        K = np.empty((7, len(r), n))
+        K[0] = self.f0[r]
+        for i in range(1, 6):
+            K[i] = bc.deriv(x + h[:, None] * np.tensordot(_AM[i], K[:i], 1), idx)[0]
+        x1 = x + h[:, None] * np.tensordot(_B[:6], K[:6], 1)
+        f1, y1, aux1, rd1 = bc.deriv(x1, idx)
+        K[6] = f1
+        self.nfev[r] += 6
+        if n:
+            scale = self.atol[r, None] + self.rtol[r, None] * np.maximum(np.abs(x), np.abs(x1))
+            err = np.sqrt(np.mean((h[:, None] * np.tensordot(_E, K, 1) / scale) ** 2, axis=1))
+        else:
+            err = np.zeros(len(r))
+        fin = np.isfinite(err)
+        ok = fin & (err <= 1.0) & ~over_steps
+        bad = ~ok & ~over_steps
+        if bad.any():
+            rb = r[bad]
+            self.rejected[rb] += 1
+            fac = np.where(fin[bad], np.maximum(SHRINK_MIN, SAFETY * err[bad] ** -ORDER_EXP),
+                           SHRINK_MIN)
+            self.h[rb] = h[bad] * fac
+            for j in np.flatnonzero(self.h[rb] < 1e-14 * np.maximum(1.0, T[bad])):
+                v, row = rb[j], np.flatnonzero(bad)[j]
+                nonfin = ~np.isfinite(y1[row])
+                who = self.names[int(np.argmax(nonfin))] if nonfin.any() else "solver"
+                self._fail(v, float(T[row]), who, "step size underflow: the circuit cannot be "
+                           "integrated here")
+        q = np.flatnonzero(ok)
+        if len(q):
+            self._accepted(r[q], x[q], T[q], h[q], K[:, q], x1[q], f1[q], y1[q], aux1[q],
+                           rd1[q], err[q])
+
+    def _accepted(self, g, x, T, h, K, x1, f1, y1, aux1, rd1, err):
+        bc = self.bc
+        self.steps[g] += 1
+        h_next = h * np.where(err == 0, GROW_MAX, np.minimum(
+            GROW_MAX, np.maximum(SHRINK_MIN, SAFETY * np.where(err > 0, err, 1.0) ** -ORDER_EXP)))
+        _, ym, auxm, rdm = bc.deriv(_dense(x, h, K, np.full(len(g), 0.5)), g)
+        self.nfev[g] += 1
+        th = self._locate_surfaces(g, x, h, K, ym, auxm, rdm, y1, aux1, rd1)
+        crossed = np.isfinite(th)
+        th = np.where(crossed, th, 1.0)
+        tm = 0.5 * th
+        c = np.flatnonzero(crossed)
+        if len(c):
+            x1, f1, y1, ym = x1.copy(), f1.copy(), y1.copy(), ym.copy()
+            x1[c] = _dense(x[c], h[c], K[:, c], th[c])
+            f1[c], y1[c], _, _ = bc.deriv(x1[c], g[c])
+            ym[c] = self._sig_at(g[c], x[c], h[c], K[:, c], tm[c])
+            self.nfev[g[c]] += 2
+        faulted = self._check_domain(g, x, T, h, K, tm, th, ym, y1)
+        self._refine_peaks(g, x, h, K, th, ym, y1)
+        halt_th = self._overloads(g, x, T, h, K, (tm, th), (ym, y1))
+        stop = faulted | np.isfinite(halt_th)
+        for j in np.flatnonzero(np.isfinite(halt_th) & ~faulted):
+            v, tc = g[j], halt_th[j]
+            Tc = T[j] + tc * h[j]
+            yh = self._sig_at(g[j:j + 1], x[j:j + 1], h[j:j + 1], K[:, j:j + 1],
+                              np.array([tc]))[0]
+            self._samples(g[j:j + 1], x[j:j + 1], T[j:j + 1], h[j:j + 1], K[:, j:j + 1],
+                          np.array([Tc]), yh[None])
+            self.done[v], self.T_stop[v] = True, Tc
+            self.T[v], self.x[v], self.y_last[v] = Tc, _dense(
+                x[j:j + 1], h[j:j + 1], K[:, j:j + 1], np.array([tc]))[0], yh
+        go = np.flatnonzero(~stop)
+        if not len(go):
+            return
+        g, T1 = g[go], T[go] + th[go] * h[go]
+        self._samples(g, x[go], T[go], h[go], K[:, go], T1, y1[go])
+        self.T[g], self.x[g], self.f0[g] = T1, x1[go], f1[go]
+        self.y_prev[g], self.y_last[g] = y1[go], y1[go]
+        hn = h_next[go]
+        cg = crossed[go]
+        if cg.any():
+            e = g[cg]
+            self.n_events[e] += 1
+            self._flip(e)
+            self.f0[e], self.y_prev[e], _, _ = bc.deriv(self.x[e], e)
+            self.y_last[e] = self.y_prev[e]
+            hn = np.where(cg, np.maximum(hn, h[go]), hn)
+        self.h[g] = hn
+
+    # ------------------------------------------------------------- surfaces
+    def _locate_surfaces(self, g, x, h, K, ym, auxm, rdm, y1, aux1, rd1):
+        """Per variant, the earliest theta at which a surface disagrees with its bit
+        (nan where none does), searched as solver._Stepper._locate_surfaces does."""
+        bc = self.bc
+        out = np.full(len(g), np.nan)
+        if not bc.n_surf:
+            return out
+        bits = bc.bits[g]
+        sm, s1 = bc.surface_values(ym, auxm, rdm, g), bc.surface_values(y1, aux1, rd1, g)
+        crm, cr1 = np.where(bits, sm < 0, sm > 0), np.where(bits, s1 < 0, s1 > 0)
+        mid = crm.any(axis=1)
+        cr = np.where(mid[:, None], crm, cr1)
+        lo, hi = np.where(mid, 0.0, 0.5), np.where(mid, 0.5, 1.0)
+        p, s = np.nonzero(cr)
+        if not len(p):
+            return out
+        old = bits[p, s]
+
+        def gval(u):
+            xs = _dense(x[p], h[p], K[:, p], lo[p] + u * (hi[p] - lo[p]))
+            _, ys, auxs, rds = bc.deriv(xs, g[p])
+            return bc.surface_values(ys, auxs, rds, g[p])[np.arange(len(p)), s]
+
+        th = lo[p] + _locate(gval, old, len(p)) * (hi[p] - lo[p])
+        np.fmin.at(out, p, th)
+        return out
+
+    def _flip(self, e):
+        """Flip every bit its surface disagrees with at the current instant, repeatedly
+        (solver._Stepper._flip, for the variants e at their events)."""
+        bc, live = self.bc, np.asarray(e)
+        for _ in range(MAX_EVENT_CASCADE):
+            _, ye, auxe, rde = bc.deriv(self.x[live], live)
+            sv = bc.surface_values(ye, auxe, rde, live)
+            bits = bc.bits[live]
+            flip = np.where(bits, sv < 0, sv > 0)
+            has = flip.any(axis=1)
+            if not has.any():
+                return
+            for j in np.flatnonzero(has):
+                v = live[j]
+                model = bc.models[v]
+                for k in np.flatnonzero(flip[j]):
+                    s = model.surfaces[k]
+                    self.events[v].append((float(self.T[v]), s.owner, s.name,
+                                           not bool(bits[j, k])))
+                was = bc.resetting(v)
+                bc.set_bits(v, bits[j] ^ flip[j])
+                now = bc.resetting(v)
+                for i in np.flatnonzero(was & ~now):
+                    # leaving IC: the integrator starts from the value its output held
+                    self.x[v, i] = ye[j, model.integrators[i].sig]
+                newly = now & ~was
+                if newly.any():
+                    yn = bc.deriv(self.x[v:v + 1], np.array([v]))[1][0]
+                    for i in np.flatnonzero(newly):
+                        self.x[v, i] = model.integrators[i].ic_output(yn)
+            live, flip = live[has], flip[has]
+        for v, row in zip(live, flip):
+            self._fail(v, float(self.T[v]), bc.models[v].surfaces[int(np.argmax(row))].owner,
+                       "switching chatters: the surfaces keep flipping at one instant")
+
+    # --------------------------------------------------------------- domains
+    def _check_domain(self, g, x, T, h, K, tm, th, ym, y1):
+        """Locate the first instant a domain check fails in each variant's step; fault it."""
+        faulted = np.zeros(len(g), dtype=bool)
+        prev = np.zeros(len(g))
+        for pt, y in ((tm, ym), (th, y1)):
+            viol = self._violation(y, g)
+            j = np.flatnonzero((viol >= 0) & ~faulted)
+            if len(j):
+                a, b = prev[j], pt[j]
+
+                def fun(u, j=j, a=a, b=b):
+                    return self._violation(self._sig_at(g[j], x[j], h[j], K[:, j],
+                                                        a + u * (b - a)), g[j])
+
+                tc = a + _locate(fun, np.zeros(len(j), dtype=bool), len(j)) * (b - a)
+                yc = self._sig_at(g[j], x[j], h[j], K[:, j], tc)
+                hit = self._domain_at(g[j], T[j] + tc * h[j], yc)
+                rest = ~hit
+                if rest.any():
+                    jr = j[rest]
+                    self._domain_at(g[jr], T[jr] + pt[jr] * h[jr], y[jr])
+                faulted[j] = True
+            prev = pt
+        return faulted
+
+    # ------------------------------------------------------------- overloads
+    def _overloads(self, g, x, T, h, K, thetas, ys):
+        """Threshold crossings over the sub-intervals; the halt theta per variant (nan:
+        none). solver._Stepper._overloads, vectorised over (variant, amplifier) pairs."""
+        amps = self.amps
+        out = np.full(len(g), np.nan)
+        if not len(amps):
+            for y in ys:
+                self.peaks[g] = np.maximum(self.peaks[g], np.abs(y))
+            return out
+        live = ~self.done[g]
+        prev = np.zeros(len(g))
+        who = {}
+        for th, y in zip(thetas, ys):
+            thr = self.thr[g]
+            now = np.abs(y[:, amps]) > thr[:, None]
+            p, a = np.nonzero((now != self.over[g]) & live[:, None])
+            if len(p):
+                sj = amps[a]
+                lo, hi = prev[p], th[p]
+                old = self.over[g[p], a]
+
+                def fun(u, p=p, sj=sj, lo=lo, hi=hi):
+                    ys_ = self._sig_at(g[p], x[p], h[p], K[:, p], lo + u * (hi - lo))
+                    return np.abs(ys_[np.arange(len(p)), sj]) - thr[p]
+
+                tc = lo + _locate(fun, old, len(p)) * (hi - lo)
+                Tc = T[p] + tc * h[p]
+                for k in range(len(p)):
+                    v, j = g[p[k]], a[k]
+                    if now[p[k], j]:
+                        self.over_since[v, j] = Tc[k]
+                        if np.isnan(self.first_T[v, j]):
+                            self.first_T[v, j] = Tc[k]
+                        if self.halt[v] and not (out[p[k]] <= tc[k]):
+                            out[p[k]] = tc[k]
+                            who[v] = self.names[sj[k]]
+                    else:
+                        self.time_over[v, j] += Tc[k] - self.over_since[v, j]
+                        self.over_since[v, j] = np.nan
+            stopping = np.isfinite(out) & live
+            for j in np.flatnonzero(stopping):
+                v = g[j]
+                yh = self._sig_at(g[j:j + 1], x[j:j + 1], h[j:j + 1], K[:, j:j + 1],
+                                  out[j:j + 1])[0]
+                self.peaks[v] = np.maximum(self.peaks[v], np.abs(yh))
+                self.halted[v] = (who[v], float(T[j] + out[j] * h[j]))
+            go = live & ~stopping
+            self.over[g[go]] = now[go]
+            self.peaks[g[go]] = np.maximum(self.peaks[g[go]], np.abs(y[go]))
+            live = go
+            prev = th
+        return out
+
+    def _refine_peaks(self, g, x, h, K, th, ym, y1):
+        """Golden-section search for the maximum of an overloaded amplifier that peaks
+        inside the step, over every such (variant, amplifier) pair at once."""
+        amps = self.amps
+        if not len(amps):
+            return
+        a, b, c = (np.abs(self.y_prev[g][:, amps]), np.abs(ym[:, amps]), np.abs(y1[:, amps]))
+        p, j = np.nonzero((b > a) & (b >= c) & (b > self.thr[g][:, None]) & ~self.done[g][:, None])
+        if not len(p):
+            return
+        sj = amps[j]
+
+        def f(t):
+            return np.abs(self._sig_at(g[p], x[p], h[p], K[:, p], t)[np.arange(len(p)), sj])
+
+        lo, hi = np.zeros(len(p)), th[p].copy()
+        u, v = hi - GOLDEN * (hi - lo), lo + GOLDEN * (hi - lo)
+        fu, fv = f(u), f(v)
+        for _ in range(PEAK_ITERATIONS):
+            left = fu < fv
+            lo = np.where(left, u, lo)
+            hi = np.where(left, hi, v)
+            nu = np.where(left, v, hi - GOLDEN * (hi - lo))
+            nv = np.where(left, lo + GOLDEN * (hi - lo), u)
+            nfu_known = np.where(left, fv, np.nan)
+            nfv_known = np.where(left, np.nan, fu)
+            fresh = f(np.where(left, nv, nu))
+            fu = np.where(left, nfu_known, fresh)
+            fv = np.where(left, fresh, nfv_known)
+            u, v = nu, nv
+        best = np.maximum(fu, fv)
+        np.maximum.at(self.peaks, (g[p], sj), best)
+
+    # --------------------------------------------------------------- samples
+    def _sample_count(self, g, lim):
+        """Per variant g, how many of its sample instants lie at or before lim."""
+        sT, ng = self.sT[g], self.n_grid[g]
+        k = np.clip(np.floor(lim / sT).astype(int) + 1, 0, ng)
+        for _ in range(3):
+            k = np.where((k < ng) & (k * sT <= lim), k + 1, k)
+            k = np.where((k > 0) & ((k - 1) * sT > lim), k - 1, k)
+        extra = (self.n_tot[g] > ng) & (k == ng) & (self.T_end[g] <= lim)
+        return k + extra
+
+    def _samples(self, g, x, T, h, K, T1, y1):
+        lim = T1 * (1 + 1e-14) + 1e-300
+        k1 = self._sample_count(g, lim)
+        k0 = self.k_next[g]
+        cnt = np.maximum(k1 - k0, 0)
+        if not cnt.any():
+            return
+        rows = np.repeat(np.arange(len(g)), cnt)
+        ks = np.concatenate([np.arange(a, b) for a, b in zip(k0[cnt > 0], k1[cnt > 0])])
+        v = g[rows]
+        Ts = np.where(ks < self.n_grid[v], ks * self.sT[v], self.T_end[v])
+        at_end = np.abs(Ts - T1[rows]) <= 1e-14 * np.maximum(1.0, T1[rows])
+        Y = np.empty((len(rows), self.bc.n_sig))
+        if at_end.any():
+            Y[at_end] = y1[rows[at_end]]
+        inner = np.flatnonzero(~at_end)
+        if len(inner):
+            rr = rows[inner]
+            Y[inner] = self._sig_at(g[rr], x[rr], h[rr], K[:, rr], (Ts[inner] - T[rr]) / h[rr])
+        np.maximum.at(self.peaks, v, np.abs(Y))
+        if self.keep:
+            self.Ybuf[self.off[v] + ks] = Y
+        self.k_next[g] = np.maximum(k0, k1)
+
+    # ---------------------------------------------------------------- result
+    def _result(self, v):
+        model, ts = self.bc.models[v], self.ts[v]
+        T_now = self.T[v]
+        for j in range(len(self.amps)):
+            if self.over[v, j] and not np.isnan(self.over_since[v, j]):
+                self.time_over[v, j] += T_now - self.over_since[v, j]
+        overloads = []
+        for j in np.flatnonzero(~np.isnan(self.first_T[v])):
+            el = model.elements[self.names[self.amps[j]]]
+            overloads.append(Overload(el.id, el.label.text if el.label else "",
+                                      float(self.first_T[v, j]), float(self.first_T[v, j] / ts),
+                                      float(self.peaks[v, self.amps[j]]),
+                                      float(self.time_over[v, j] / ts)))
+        overloads.sort(key=lambda o: o.first_T)
+        stats = {"steps": int(self.steps[v]), "rejected": int(self.rejected[v]),
+                 "events": int(self.n_events[v]), "rhs_evaluations": int(self.nfev[v])}
+        run = VariantRun(model, self.peaks[v].copy(), self.y_last[v].copy(), overloads,
+                         self.events[v], stats, self.halted[v], self.fault[v])
+        if self.keep:
+            k = int(self.k_next[v])
+            Ts = np.where(np.arange(k) < self.n_grid[v], np.arange(k) * self.sT[v], self.T_end[v])
+            Y = self.Ybuf[self.off[v]:self.off[v] + k].copy()
+            if self.halted[v] is not None and (not k or Ts[-1] < self.T_stop[v]):
+                Ts, Y = np.append(Ts, self.T_stop[v]), np.vstack([Y, self.y_last[v]])
+            run.T, run.Y = Ts, Y
+        return run
