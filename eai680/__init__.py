@@ -6,6 +6,8 @@ The small public API (see README.md, "Python API"):
     patch = eai680.load("patches/copying_system.patch")
     run = eai680.run(patch, case="B-extension", set={"P_s": 1000})
     run.trace("e"), run.overloads
+    sw = eai680.sweep(patch, case="appendix-c", vary={"P_s": "1000:2000:5"})
+    sw.value("P_s"), sw.status, sw.peak("e")
 
 The names are loaded on first use (PEP 562), so that ``import eai680.tools.cli`` (the
 console script) costs nothing until its main() runs: a Ctrl-C while numpy loads is then
@@ -15,7 +17,7 @@ from importlib import import_module
 
 _EXPORTS = {
     "load": "emulator.api", "compile_patch": "emulator.api", "check": "emulator.api",
-    "run": "emulator.api", "Run": "emulator.api", "Diagnostic": "errors",
+    "run": "emulator.api", "Run": "emulator.api", "sweep": "emulator.api", "Diagnostic": "errors",
     "PatchError": "errors", "PatchErrors": "errors", "RunFault": "errors",
     "UsageError": "errors",
 }

@@ -23,7 +23,7 @@ from .solver import RunResult, simulate
 
 __all__ = ["load", "compile_patch", "check", "run", "Run", "default_case", "configurations",
            "set_values", "parse_items", "semantic_diff", "settings_diff", "API_WORDS",
-           "CLI_WORDS"]
+           "CLI_WORDS", "sweep"]
 
 
 def load(path: str) -> Patch:
@@ -164,6 +164,30 @@ class Run:
     def halted(self):
         """True when the run dropped to HOLD at the first overload (machine ``halt = 1``)."""
         return self.result.halted
+
+
+def sweep(patch, case: str | None = None, vary=(), set=None, until: float | None = None,
+          traces: bool = False, progress=None, *, words: dict = API_WORDS):
+    """Run every combination of the ``vary`` values as one batch; returns a sweep.Sweep.
+
+    ``vary``: {name: "START:STOP:N" | "v1,v2,..." | numbers}, "NAME=SPEC" strings or
+    (name, SPEC) pairs, any name ``set`` takes; ``case``, ``set`` and ``until`` as for
+    compile_patch, common to every variant (each variant is compiled by compile_patch).
+    The result has one row per variant: ``values``, ``status``, ``message(v)``,
+    ``peak_mu``, ``overloaded``, ``final(label)``, ``peak(label)``, and ``runs`` (with
+    ``traces``, each variant's samples). ``progress(fraction, done, total, seconds)`` is
+    called while the batch runs.
+    """
+    from .sweep import sweep as _sweep
+    if isinstance(patch, str):
+        patch = load(patch)
+    base = _items(set, words)
+    items = list(vary.items()) if isinstance(vary, dict) else \
+        [vary] if isinstance(vary, str) else list(vary)
+
+    def compile_one(varied):
+        return compile_patch(patch, case, base + varied, until, words=words)
+    return _sweep(patch, compile_one, items, words, traces, progress)
 
 
 def run(patch, case: str | None = None, set=None, until: float | None = None, *,

@@ -247,3 +247,42 @@ def summary(run, stats: LabelStats | None = None, verbose: bool = False) -> str:
     else:
         lines.append("no overloads")
     return "\n".join(lines)
+
+
+SWEEP_FILE = "sweep.csv"
+SWEEP_FIXED = ("variant",)          # then the varied names, then SWEEP_STATUS
+SWEEP_STATUS = ("status", "message", "overloads")
+
+
+def sweep_columns(sw):
+    """sweep.csv's header: variant, each varied name, status, message, overloads (the
+    overloaded amplifiers' ids), peak_MU_<id> per amplifier, <label>_final and
+    <label>_peak (largest magnitude) per label in problem units."""
+    return (list(SWEEP_FIXED) + list(sw.names) + list(SWEEP_STATUS)
+            + [f"peak_MU_{a}" for a in sw.amplifiers]
+            + [f"{lab}_{what}" for lab in sw.labels for what in ("final", "peak")])
+
+
+def sweep_csv(sw) -> str:
+    """One row per variant of a sweep.Sweep; empty numbers for a variant that did not
+    compile."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(sweep_columns(sw))
+    status, peaks, over = sw.status, sw.peak_mu, sw.overloaded
+    finals = [sw.final(lab) for lab in sw.labels]
+    tops = [sw.peak(lab) for lab in sw.labels]
+
+    def num(v, fmt=".10g"):
+        return "" if not np.isfinite(v) else f"{v + 0.0:{fmt}}"
+
+    for v in range(len(sw)):
+        row = [str(v)] + [f"{x:.10g}" for x in sw.values[v]]
+        row += [status[v], sw.message(v),
+                " ".join(a for a, o in zip(sw.amplifiers, over[v]) if o)]
+        row += [num(p, ".6g") for p in peaks[v]]
+        for f, t in zip(finals, tops):
+            row += [num(f[v]), num(t[v])]
+        w.writerow(row)
+    return buf.getvalue()
+

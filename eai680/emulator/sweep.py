@@ -2,9 +2,10 @@
 
 ``--vary NAME=START:STOP:N`` (N values evenly spaced, both ends included) or
 ``--vary NAME=v1,v2,...`` names anything ``--set`` takes (a parameter, a pot id or a
-machine setting: resolve.py answers what a name is). Each variant is compiled as a
-single run with those settings would be, so every check and every number is the
-single run's; a variant that does not compile is reported in its row. The compiled
+machine setting: ``Patch.name_kind`` answers what a name is). Each variant is compiled
+by the API's one compile entry, as a single run with those settings would be, so every
+check and every number is the single run's; a variant that does not compile is reported
+in its row. The compiled
 variants are grouped by structure (batch.structure) and each group is advanced as one
 batch (batchstep.py). The result holds arrays with one row per variant.
 """
@@ -19,26 +20,30 @@ import numpy as np
 from ..errors import PatchErrors, UsageError
 from .batch import build
 from .batchstep import BatchStepper
-from .compile import compile_patch
-from .resolve import parse_overrides
+from .patchfile import MACHINE, PARAMETER, POT
 
 MAX_VARIANTS = 100_000   # the product of the --vary counts a sweep may hold
 VARY_FORMS = "NAME=START:STOP:N or NAME=v1,v2,..."
 STATUSES = ("ok", "overload", "halted", "fault", "error")
 
 
-def _number(item, text):
+def vary_flag(words) -> str:
+    """How messages name the varied values: --vary on the command line, vary in Python."""
+    return "--vary" if words["set"].startswith("--") else "vary"
+
+
+def _number(item, text, flag="--vary"):
     try:
         v = float(text)
     except ValueError:
-        raise UsageError(f"--vary {item}: '{text.strip()}' is not a number "
+        raise UsageError(f"{flag} {item}: '{text.strip()}' is not a number "
                          f"(expected {VARY_FORMS})") from None
     if not math.isfinite(v):
-        raise UsageError(f"--vary {item}: '{text.strip()}' is not a finite number")
+        raise UsageError(f"{flag} {item}: '{text.strip()}' is not a finite number")
     return v
 
 
-def parse_vary(items) -> list:
+def parse_vary(items, flag="--vary") -> list:
     """[(name, values)] from "NAME=SPEC" strings or (name, SPEC | numbers) pairs."""
     out, seen = [], set()
     for item in items:
@@ -48,41 +53,41 @@ def parse_vary(items) -> list:
         else:
             name, eq, spec = str(item).partition("=")
             if not eq:
-                raise UsageError(f"--vary {item}: expected {VARY_FORMS}")
+                raise UsageError(f"{flag} {item}: expected {VARY_FORMS}")
         name = str(name).strip()
         if not name:
-            raise UsageError(f"--vary {item}: expected {VARY_FORMS}")
+            raise UsageError(f"{flag} {item}: expected {VARY_FORMS}")
         if name in seen:
-            raise UsageError(f"--vary {name}: given twice (vary each name once)")
+            raise UsageError(f"{flag} {name}: given twice (vary each name once)")
         seen.add(name)
         if not isinstance(spec, str):
             try:
                 values = [float(v) for v in np.atleast_1d(np.asarray(spec, dtype=float))]
             except (TypeError, ValueError):
-                raise UsageError(f"--vary {name}: expected numbers or {VARY_FORMS}") from None
+                raise UsageError(f"{flag} {name}: expected numbers or {VARY_FORMS}") from None
             if not values or not all(math.isfinite(v) for v in values):
-                raise UsageError(f"--vary {name}: expected one or more finite numbers")
+                raise UsageError(f"{flag} {name}: expected one or more finite numbers")
         elif ":" in spec:
             parts = spec.split(":")
             if len(parts) != 3:
-                raise UsageError(f"--vary {item}: expected START:STOP:N, found {len(parts)} "
+                raise UsageError(f"{flag} {item}: expected START:STOP:N, found {len(parts)} "
                                  "parts")
-            a, b = _number(item, parts[0]), _number(item, parts[1])
-            n = _number(item, parts[2])
+            a, b = _number(item, parts[0], flag), _number(item, parts[1], flag)
+            n = _number(item, parts[2], flag)
             if n != int(n) or n < 1:
-                raise UsageError(f"--vary {item}: N must be a whole number >= 1, found "
+                raise UsageError(f"{flag} {item}: N must be a whole number >= 1, found "
                                  f"'{parts[2].strip()}'")
             values = np.linspace(a, b, int(n)).tolist() if n > 1 else [a]
         else:
             if not spec.strip():
-                raise UsageError(f"--vary {item}: no values (expected {VARY_FORMS})")
-            values = [_number(item, t) for t in spec.split(",")]
+                raise UsageError(f"{flag} {item}: no values (expected {VARY_FORMS})")
+            values = [_number(item, t, flag) for t in spec.split(",")]
         out.append((name, values))
     if not out:
-        raise UsageError(f"sweep: nothing to vary (expected --vary {VARY_FORMS})")
+        raise UsageError(f"sweep: nothing to vary (expected {flag} {VARY_FORMS})")
     total = math.prod(len(v) for _, v in out)
     if total > MAX_VARIANTS:
-        raise UsageError(f"--vary: {total} variants, more than {MAX_VARIANTS}; vary fewer "
+        raise UsageError(f"{flag}: {total} variants, more than {MAX_VARIANTS}; vary fewer "
                          "values")
     return out
 
@@ -165,15 +170,15 @@ def _factor(run, name):
     raise KeyError(name)
 
 
-def _compile_all(patch, case, base, grid, names):
+def _compile_all(compile_one, grid, names, words):
     """A compiled model (or None and why) per variant. When every variant is refused
-    for the same kind of reason before compiling (an unknown name, a bad value), that
-    is bad input for the whole sweep: raised."""
+    before compiling (a bad value for a machine setting, say), that is bad input for the
+    whole sweep: raised."""
     models, errors, refused = [], [], []
+    flag = vary_flag(words)
     for combo in grid:
-        items = list(base) + [(n, repr(float(v))) for n, v in zip(names, combo)]
         try:
-            models.append(compile_patch(patch, case, parse_overrides(items)))
+            models.append(compile_one([(n, repr(float(v))) for n, v in zip(names, combo)]))
             errors.append("")
         except PatchErrors as exc:
             models.append(None)
@@ -181,7 +186,7 @@ def _compile_all(patch, case, base, grid, names):
         except UsageError as exc:
             msg = str(exc)
             for n in names:
-                msg = msg.replace(f"--set {n}", f"--vary {n}")
+                msg = msg.replace(f"{words['set']} {n}", f"{flag} {n}")
             models.append(None)
             errors.append(msg)
             refused.append(msg)
@@ -190,24 +195,24 @@ def _compile_all(patch, case, base, grid, names):
     return models, errors
 
 
-def sweep(patch, case=None, vary=(), set=(), until=None, traces=False, progress=None) -> Sweep:
+def sweep(patch, compile_one, vary, words, traces=False, progress=None) -> Sweep:
     """Run every variant of the cartesian product of ``vary`` as one batch per structure.
 
-    ``vary``: "NAME=SPEC" strings or (name, SPEC | numbers) pairs (a dict works too);
-    ``set``: overrides common to every variant, as for run(); ``traces``: keep every
-    variant's samples (VariantRun.T / .Y); ``progress(fraction, done, total, seconds)``
-    is called while the batch runs.
+    ``compile_one(items)`` compiles the patch with the (name, value) overrides ``items``
+    on top of the common settings (api.sweep passes the API's compile entry); ``vary``:
+    "NAME=SPEC" strings or (name, SPEC | numbers) pairs; ``words``: how messages name
+    the arguments; ``traces``: keep every variant's samples (VariantRun.T / .Y);
+    ``progress(fraction, done, total, seconds)`` is called while the batch runs.
     """
-    axes = parse_vary(list(vary.items()) if isinstance(vary, dict) else list(vary))
+    flag = vary_flag(words)
+    axes = parse_vary(vary, flag)
     names = [n for n, _ in axes]
-    base = list(set.items()) if isinstance(set, dict) else [
-        tuple(str(s).partition("=")[::2]) for s in (set or [])]
-    if until is not None:
-        if not (until > 0 and math.isfinite(until)):
-            raise UsageError(f"--until {until}: expected a positive number of problem seconds")
-        base.append(("until", repr(float(until))))
+    for n in names:
+        if patch.name_kind(n) not in (PARAMETER, POT, MACHINE):
+            raise UsageError(f"{flag} {n}: not a parameter, pot or machine setting of "
+                             f"{patch.path}")
     grid = list(itertools.product(*[v for _, v in axes]))
-    models, errors = _compile_all(patch, case, base, grid, names)
+    models, errors = _compile_all(compile_one, grid, names, words)
     runs = [None] * len(grid)
     ok = [v for v, m in enumerate(models) if m is not None]
     done = [0]

@@ -18,13 +18,15 @@ def build_parser():
 
     import eai680
 
-    from . import edit_cmd, reproduce_cmd, run_cmd, scale_cmd, sheets_cmd, static_cmd
+    from . import (edit_cmd, reproduce_cmd, run_cmd, scale_cmd, sheets_cmd, static_cmd,
+                   sweep_cmd)
 
     ap = argparse.ArgumentParser(prog="eai680", description="EAI 680 analog-computer emulator")
     ap.add_argument("--version", action="version", version=f"eai680 {eai680.__version__}")
     sub = ap.add_subparsers(dest="command", metavar="COMMAND")
     # the subcommand modules, each with add_parsers(subparsers): explicit, no scanning
-    for mod in (run_cmd, sheets_cmd, static_cmd, edit_cmd, reproduce_cmd, scale_cmd):
+    for mod in (run_cmd, sweep_cmd, sheets_cmd, static_cmd, edit_cmd, reproduce_cmd,
+                scale_cmd):
         mod.add_parsers(sub)
     return ap
 

@@ -1,0 +1,201 @@
+"""eai680 sweep and eai680.sweep: the variants of a batch against single runs.
+
+Each variant of a sweep must be the single run with the same settings. The batch takes
+the same steps by the same rules, so the traces normally agree to rounding (~1e-13 MU);
+where rounding tips one accept/reject decision the step sequences part and the runs
+differ by the solver's own error. The tolerance is therefore the solver's: 1e-6 MU at
+the default rtol 1e-8 (docs/ACCURACY.md measures the global error below 1e-7 of full
+scale), while a batching mistake (a coefficient of another variant, a missed event, a
+wrong bit) moves a trace by far more than 1e-3 MU.
+"""
+from __future__ import annotations
+
+import csv
+import io
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+import eai680
+from eai680.emulator import report
+from eai680.tools.sweep_cmd import ProgressBar
+
+TOL_MU = 1e-6        # see the module docstring
+
+SQRT_RAMP = """\
+# a square-root form of c - t: faults (latch-up) at t = c when c < until
+[machine]
+until = 0.6
+sample = 0.01
+[parameters]
+c = 0.5
+[elements]
+A001 int in=-1 label=[x/1]
+A003 sum in=A001
+P001 pot in=+1 k=c
+A002 hg in=P001, A003 fb=M01 label=[r/1]
+M01 mul x=A002 y=A002
+"""
+
+
+def assert_same_as_single_runs(sw, patch, case=None, until=None):
+    for v in range(len(sw)):
+        settings = dict(zip(sw.names, sw.values[v]))
+        single = eai680.run(patch, case=case, set=settings, until=until)
+        batch = sw.runs[v]
+        assert batch.fault is None and batch.halted is None
+        assert_allclose(batch.T, single.T, rtol=0, atol=1e-12)
+        assert_allclose(batch.Y, single.result.Y, rtol=0, atol=TOL_MU)
+        assert_allclose(batch.peaks, single.result.peaks, rtol=0, atol=TOL_MU)
+        assert [(o.element) for o in batch.overloads] == [o.element for o in single.overloads]
+        for ob, os_ in zip(batch.overloads, single.overloads):
+            assert abs(ob.first_T - os_.first_T) < 1e-6
+        assert [(e[1], e[2], e[3]) for e in batch.events] == \
+            [(e[1], e[2], e[3]) for e in single.events]
+        assert_allclose([e[0] for e in batch.events], [e[0] for e in single.events],
+                        rtol=0, atol=1e-9)
+        for lab, sig, f in single.model.label_columns():
+            assert abs(sw.final(lab)[v] - f * single.result.Y[-1, sig]) <= TOL_MU * abs(f)
+            assert abs(sw.peak(lab)[v] - abs(f) * single.result.peaks[sig]) <= TOL_MU * abs(f)
+
+
+def test_bouncing_ball_variants_equal_single_runs(patches_dir):
+    """A textbook patch with events (every landing and lift-off is located)."""
+    patch = str(patches_dir / "bouncing_ball.patch")
+    sw = eai680.sweep(patch, vary={"h": "0.5:0.9:3", "w_c": [40, 60]}, traces=True)
+    assert len(sw) == 6 and sw.names == ["h", "w_c"]
+    assert_allclose(sw.value("h"), [0.5, 0.5, 0.7, 0.7, 0.9, 0.9])
+    assert_allclose(sw.value("w_c"), [40, 60] * 3)
+    assert list(sw.status) == ["ok"] * 6
+    assert all(len(r.events) >= 8 for r in sw.runs)
+    assert_same_as_single_runs(sw, patch)
+    # the drop height is the peak of y in every variant
+    assert_allclose(sw.peak("y"), sw.value("h"), rtol=1e-9)
+
+
+def test_copying_patch_variants_equal_single_runs(patches_dir):
+    """The Fig. A3-1 patch, case appendix-c, three spool-valve area gradients."""
+    patch = str(patches_dir / "copying_system.patch")
+    sw = eai680.sweep(patch, case="appendix-c", vary=["G_a=0.05,0.12,0.2"], until=0.2,
+                      traces=True)
+    assert_same_as_single_runs(sw, patch, case="appendix-c", until=0.2)
+    # G_a = 0.05 overloads [e/.020] (the appendix's finding), G_a = 0.2 does not
+    e = sw.amplifiers.index("A012")
+    assert sw.overloaded[0, e] and not sw.overloaded[2, e]
+    assert sw.status[0] == "overload" and sw.status[2] == "ok"
+
+
+def test_a_faulting_variant_does_not_stop_the_others(write_patch):
+    path = write_patch(SQRT_RAMP)
+    sw = eai680.sweep(path, vary={"c": [0.5, 0.7, 1.5, 0.3]}, traces=True)
+    assert list(sw.status) == ["fault", "ok", "error", "fault"]
+    # the square-root input c - t crosses 0 at t = c: located there
+    for v, c in ((0, 0.5), (3, 0.3)):
+        f = sw.runs[v].fault
+        assert f.element == "A002" and "square-root" in str(f)
+        assert abs(f.T - c) < 1e-6
+        assert sw.message(v) == str(f)
+    assert "P001" in sw.message(2) and "outside 0..1" in sw.message(2)
+    single = eai680.run(path, set={"c": 0.7})
+    assert_allclose(sw.runs[1].Y, single.result.Y, rtol=0, atol=TOL_MU)
+    assert np.isnan(sw.final("x")[2]) and abs(sw.final("x")[1] - 0.6) < 1e-9
+    assert abs(sw.final("r")[1] + np.sqrt(0.1)) < TOL_MU
+
+
+def test_halt_stops_one_variant(write_patch):
+    """halt = 1 drops one variant to HOLD at its first overload; the other runs on."""
+    path = write_patch("[machine]\nuntil = 1.5\nsample = 0.01\n[elements]\n"
+                       "A001 int in=-1 label=[x/1]\n")
+    sw = eai680.sweep(path, vary={"halt": [0, 1]}, traces=True)
+    assert list(sw.status) == ["overload", "halted"]
+    assert sw.runs[1].halted[0] == "A001" and abs(sw.runs[1].halted[1] - 1.0) < 1e-9
+    assert abs(sw.runs[1].T[-1] - 1.0) < 1e-9 and abs(sw.runs[0].T[-1] - 1.5) < 1e-12
+    assert abs(sw.final("x")[0] - 1.5) < 1e-9 and abs(sw.final("x")[1] - 1.0) < 1e-9
+    single = eai680.run(path, set={"halt": 1})
+    assert_allclose(sw.runs[1].T, single.T, atol=1e-12)
+    assert_allclose(sw.runs[1].Y, single.result.Y, atol=TOL_MU)
+
+
+def test_sweep_csv_rows(cli, patches_dir, tmp_path):
+    out = tmp_path / "sw"
+    rc, stdout, err = cli("sweep", patches_dir / "bouncing_ball.patch", "--vary", "h=0.5,0.8",
+                          "--vary", "g=9.81", "--out", out)
+    assert rc == 0, err
+    assert "2 variants (h x g)" in stdout and "2 ok" in stdout
+    rows = list(csv.DictReader(io.StringIO((out / "sweep.csv").read_text())))
+    assert [r["h"] for r in rows] == ["0.5", "0.8"]
+    assert list(rows[0]) == ["variant", "h", "g", "status", "message", "overloads",
+                             "peak_MU_A001", "peak_MU_A002", "peak_MU_A003",
+                             "v_final", "v_peak", "y_final", "y_peak", "a_c_final", "a_c_peak"]
+    single = eai680.run(str(patches_dir / "bouncing_ball.patch"), set={"h": 0.8})
+    assert abs(float(rows[1]["y_final"]) - single.trace("y")[-1]) < 1e-6
+    assert abs(float(rows[1]["peak_MU_A001"]) - single.peak("A001")) < 1e-6
+    assert not (out / "variant_0").exists()
+
+
+def test_sweep_traces_are_run_folders(cli, write_patch, tmp_path):
+    out = tmp_path / "sw"
+    rc, _, err = cli("sweep", write_patch(SQRT_RAMP), "--vary", "c=0.5,0.9", "--out", out,
+                     "--traces")
+    assert rc == 0, err
+    rows = list(csv.DictReader(io.StringIO((out / "sweep.csv").read_text())))
+    assert rows[0]["status"] == "fault" and "A002 at T=0.5" in rows[0]["message"]
+    assert rows[1]["status"] == "ok" and rows[1]["message"] == ""
+    header = (out / "variant_1" / "trace.csv").read_text().splitlines()[0]
+    assert header.startswith("T,t,x,r,")
+    assert (out / "variant_1" / "overloads.csv").exists()
+
+
+@pytest.mark.parametrize("vary, message", [
+    ("nosuch=1,2", "--vary nosuch: not a parameter, pot or machine setting of"),
+    ("h", "--vary h: expected NAME=START:STOP:N or NAME=v1,v2,..."),
+    ("h=1:2", "--vary h=1:2: expected START:STOP:N, found 2 parts"),
+    ("h=1:2:0", "--vary h=1:2:0: N must be a whole number >= 1, found '0'"),
+    ("h=1:2:2.5", "--vary h=1:2:2.5: N must be a whole number >= 1, found '2.5'"),
+    ("h=0.5,x", "--vary h=0.5,x: 'x' is not a number"),
+    ("h=", "--vary h=: no values"),
+    ("h=nan", "--vary h=nan: 'nan' is not a finite number"),
+])
+def test_bad_vary_is_exit_2_with_one_line(cli, patches_dir, vary, message):
+    rc, stdout, err = cli("sweep", patches_dir / "bouncing_ball.patch", "--vary", vary)
+    assert rc == 2
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "Traceback" not in err
+    assert lines[0].startswith("error: " + message), lines[0]
+
+
+def test_vary_twice_and_missing_vary(cli, patches_dir):
+    rc, _, err = cli("sweep", patches_dir / "bouncing_ball.patch", "--vary", "h=1",
+                     "--vary", "h=2")
+    assert rc == 2 and "--vary h: given twice" in err
+    rc, _, err = cli("sweep", patches_dir / "bouncing_ball.patch")
+    assert rc == 2 and "--vary" in err
+
+
+def test_progress_bar_only_on_a_terminal_after_a_moment():
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+    t = Tty()
+    bar = ProgressBar(t)
+    bar(0.1, 0, 10, 0.2)
+    assert t.getvalue() == ""            # quick: nothing yet
+    bar(0.5, 4, 10, 3.0)
+    bar.close()
+    assert "50.0%" in t.getvalue() and "4/10 variants done" in t.getvalue()
+    assert t.getvalue().endswith("\n")
+    plain = io.StringIO()
+    bar = ProgressBar(plain)
+    bar(0.5, 4, 10, 3.0)
+    bar.close()
+    assert plain.getvalue() == ""
+
+
+def test_sweep_columns_name_every_label_and_amplifier(patches_dir):
+    sw = eai680.sweep(str(patches_dir / "first_order_decay.patch"),
+                      vary={"until": [0.1]})
+    cols = report.sweep_columns(sw)
+    assert cols[:2] == ["variant", "until"]
+    assert all(f"peak_MU_{a}" in cols for a in sw.amplifiers)
+    assert all(f"{lab}_final" in cols and f"{lab}_peak" in cols for lab in sw.labels)
