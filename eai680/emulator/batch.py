@@ -13,9 +13,10 @@ the batch copies the result into its row of the stacked arrays:
 * per nonlinear group, the arrays its kind declares in ``Group.VARIANT``, stacked on a
   leading variant axis; the kind's own evaluation broadcasts over it.
 
-Every evaluation takes an optional ``idx``: the variant of each row of the state (a
-subset, in any order, repeats allowed), for the event, overload and sample searches of
-the variants that need them.
+Every evaluation takes a ``Part``: the arrays of the variants of each row of the state
+(all of them, or a subset in any order with repeats, for the event, overload and sample
+searches of the variants that need them), gathered once and reused until a variant's
+bits change (``version``).
 """
 from __future__ import annotations
 
@@ -24,7 +25,7 @@ import copy
 import numpy as np
 
 from ..blocks.kind import ONE
-from .circuit import Circuit
+from .circuit import Circuit, sum_rows
 
 
 def structure(model, circ):
@@ -47,16 +48,14 @@ class Union:
 
     def __init__(self, n_rows, n_var):
         self.n_rows, self.n_var = n_rows, n_var
-        self._layout([(r, ONE) for r in range(n_rows)], np.zeros((n_var, n_rows)))
+        self._layout([], np.zeros((n_var, 0)))
 
     def _layout(self, keys, coef):
-        order = sorted(range(len(keys)), key=lambda i: keys[i][0])
-        self.keys = [keys[i] for i in order]
-        self.coef = np.ascontiguousarray(coef[:, order])
-        self.slot = {k: i for i, k in enumerate(self.keys)}
-        row = np.array([k[0] for k in self.keys], dtype=int)
-        self.src = np.array([k[1] for k in self.keys], dtype=int)
-        self.starts = np.flatnonzero(np.r_[True, row[1:] != row[:-1]]) if len(row) else row
+        self.keys, self.coef = keys, np.ascontiguousarray(coef)
+        self.slot = {k: i for i, k in enumerate(keys)}
+        self.row = np.array([k[0] for k in keys], dtype=int)
+        self.src = np.array([k[1] for k in keys], dtype=int)
+        self._flat = {}
 
     def put(self, v, rows):
         """Variant v's rows become ``rows`` (a circuit.Rows)."""
@@ -68,11 +67,8 @@ class Union:
         self.coef[v] = 0.0
         np.add.at(self.coef[v], [self.slot[k] for k in keys], rows.coef)
 
-    def apply(self, vals, idx=None):
-        if not self.n_rows:
-            return np.zeros(vals.shape[:-1] + (0,))
-        c = self.coef if idx is None else self.coef[idx]
-        return np.add.reduceat(c * vals[..., self.src], self.starts, axis=-1)
+    def apply(self, vals, coef):
+        return sum_rows(self, coef * vals[..., self.src])
 
 
 def _stack(groups):
@@ -89,11 +85,19 @@ def _take(g, idx):
     return h
 
 
-class _Latched:
-    """The latched state a group's evaluation reads, for a subset of the variants."""
+class Part:
+    """The batch's arrays for the variants ``idx`` (None: all, not copied): coefficients,
+    offsets, latched bits, integrator modes and the groups' VARIANT arrays."""
 
-    def __init__(self, bits, ic_active):
-        self.bits, self.ic_active = bits, ic_active
+    def __init__(self, bc, idx):
+        def sel(a):
+            return a if idx is None else a[idx]
+        self.idx, self.version = idx, bc.version
+        self.lin = [None if u is None else sel(u.coef) for u in bc.lin]
+        self.D, self.S = sel(bc.D.coef), sel(bc.S.coef)
+        self.off0, self.off1, self.bits = sel(bc.off0), sel(bc.off1), sel(bc.bits)
+        self.opmask, self.ic_active = sel(bc.opmask), sel(bc.ic_active)
+        self.groups = [[g if idx is None else _take(g, idx) for g in gs] for gs in bc.groups]
 
 
 class BatchCircuit:
@@ -118,12 +122,13 @@ class BatchCircuit:
         self.bits = np.zeros((B, self.n_surf), dtype=bool)
         self.opmask = np.zeros((B, self.n_int))
         self.ic_active = np.zeros((B, self.n_int), dtype=bool)
-        self.sqrt_cols = None
+        self.version = 0          # counts set_bits: a Part of an older version is stale
 
     def set_bits(self, v, bits):
         """Latch variant v's regime bits (its own Circuit condenses; the batch copies)."""
         c = self.circs[v]
         c.set_bits(bits)
+        self.version += 1
         self.bits[v] = c.bits
         for L, u in enumerate(self.lin):
             if u is not None:
@@ -137,40 +142,39 @@ class BatchCircuit:
     def resetting(self, v):
         return self.circs[v].resetting()
 
+    def part(self, idx=None):
+        return Part(self, idx)
+
     # ------------------------------------------------------------- evaluation
-    def signals(self, x, idx=None):
+    def signals(self, x, part):
         """Outputs y and raw nonlinear outputs aux (rows, n_sig) at states x (rows, n_int)."""
         y = np.zeros((x.shape[0], self.n_sig))
         aux = np.zeros_like(y)
         y[:, ONE] = 1.0
         y[:, self.int_sig] = x
-        latched = self if idx is None else _Latched(self.bits[idx], self.ic_active[idx])
         for L, u in enumerate(self.lin):
             if u is not None:
-                y[:, self.lin_idx[L]] = u.apply(y, idx)
-            for g in self.groups[L]:
-                (g if idx is None else _take(g, idx)).evaluate(y, aux, latched, True)
+                y[:, self.lin_idx[L]] = u.apply(y, part.lin[L])
+            for g in part.groups[L]:
+                g.evaluate(y, aux, part, True)
         return y, aux
 
-    def deriv(self, x, idx=None):
-        y, aux = self.signals(x, idx)
-        rd = self.D.apply(y, idx)
-        return rd * (self.opmask if idx is None else self.opmask[idx]), y, aux, rd
+    def deriv(self, x, part):
+        y, aux = self.signals(x, part)
+        rd = self.D.apply(y, part.D)
+        return rd * part.opmask, y, aux, rd
 
-    def surface_values(self, y, aux, rd, idx=None):
+    def surface_values(self, y, aux, rd, part):
         ext = np.concatenate((y, aux, rd), axis=-1)
-        bits = self.bits if idx is None else self.bits[idx]
-        o0 = self.off0 if idx is None else self.off0[idx]
-        o1 = self.off1 if idx is None else self.off1[idx]
-        return self.S.apply(ext, idx) + np.where(bits, o1, o0)
+        return self.S.apply(ext, part.S) + np.where(part.bits, part.off1, part.off0)
 
-    def margins(self, y, idx, check_sqrt):
+    def margins(self, y, part, check_sqrt):
         """(values, margins, [(element id, FAULT)]) of every domain check, (rows, n_dom);
         the square-root checks of variants with sqrt_negative = 1 never fault."""
         vals, margs, who = [], [], []
-        for gs in self.groups:
+        for gs in part.groups:
             for g in gs:
-                m = (g if idx is None else _take(g, idx)).margins(y, True)
+                m = g.margins(y, True)
                 if m is None:
                     continue
                 v, mg = m

@@ -124,7 +124,7 @@ class BatchStepper:
         for v, m in enumerate(models):
             bc.set_bits(v, bc.circs[v].consistent_bits(self.x[v]))
         with np.errstate(all="ignore"):
-            self.f0, y0, _, _ = bc.deriv(self.x)
+            self.f0, y0, _, _ = bc.deriv(self.x, bc.part())
         self.y_prev, self.y_last = y0, y0.copy()
         if self.keep:
             self.off = np.r_[0, np.cumsum(self.n_tot)[:-1]]
@@ -144,6 +144,7 @@ class BatchStepper:
         self.rejected = np.zeros(B, dtype=int)
         self.n_events = np.zeros(B, dtype=int)
         self.nfev = np.ones(B, dtype=int)
+        self._cached = None
         for v in range(B):
             if not np.isfinite(y0[v]).all():
                 self._fail(v, 0.0, self.names[int(np.argmax(~np.isfinite(y0[v])))],
@@ -160,9 +161,9 @@ class BatchStepper:
             self.fault[v] = RunFault(who, T, T / self.ts[v], message)
             self.done[v] = True
 
-    def _domain_at(self, g, T_at, y):
+    def _domain_at(self, g, T_at, y, part=None):
         """Fault the variants g whose domain checks fail at signals y (one row each)."""
-        m = self.bc.margins(y, g, self.check_sqrt[g])
+        m = self.bc.margins(y, part or self.bc.part(g), self.check_sqrt[g])
         if m is None:
             return np.zeros(len(g), dtype=bool)
         vals, margs, who = m
@@ -176,14 +177,28 @@ class BatchStepper:
             self._fail(g[r], float(T_at[r]), eid, msg.format(vals[r, j]) + hint)
         return bad
 
-    def _violation(self, y, g):
-        m = self.bc.margins(y, g, self.check_sqrt[g])
+    def _violation(self, y, g, part):
+        m = self.bc.margins(y, part, self.check_sqrt[g])
         if m is None:
             return np.full(len(g), -np.inf)
         return m[1].max(axis=1)
 
-    def _sig_at(self, g, x, h, K, theta):
-        return self.bc.signals(_dense(x, h, K, theta), g)[0]
+    def _sig_at(self, part, x, h, K, theta):
+        return self.bc.signals(_dense(x, h, K, theta), part)[0]
+
+    def _part(self, g):
+        """The Part of the variants g: the whole batch without copies, else gathered; the
+        last one is kept while it is valid (the main stages of consecutive iterations)."""
+        if len(g) == self.B:
+            key = None
+        else:
+            key = g.tobytes()
+        c = self._cached
+        if c is not None and c[0] == key and c[1].version == self.bc.version:
+            return c[1]
+        part = self.bc.part(None if key is None else g)
+        self._cached = (key, part)
+        return part
 
     # ----------------------------------------------------------------- loop
     def run(self):
@@ -212,7 +227,7 @@ class BatchStepper:
     def _iteration(self, r):
         bc = self.bc
         n = bc.n_int
-        idx = None if len(r) == self.B else r
+        P = self._part(r)
         x, T = self.x[r], self.T[r]
         over_steps = (self.steps[r] + self.rejected[r]) > MAX_STEPS
         for v in r[over_steps]:
@@ -222,9 +237,9 @@ class BatchStepper:
         K = np.empty((7, len(r), n))
         K[0] = self.f0[r]
         for i in range(1, 6):
-            K[i] = bc.deriv(x + h[:, None] * np.tensordot(_AM[i], K[:i], 1), idx)[0]
+            K[i] = bc.deriv(x + h[:, None] * np.tensordot(_AM[i], K[:i], 1), P)[0]
         x1 = x + h[:, None] * np.tensordot(_B[:6], K[:6], 1)
-        f1, y1, aux1, rd1 = bc.deriv(x1, idx)
+        f1, y1, aux1, rd1 = bc.deriv(x1, P)
         K[6] = f1
         self.nfev[r] += 6
         if n:
@@ -249,17 +264,18 @@ class BatchStepper:
                            "integrated here")
         q = np.flatnonzero(ok)
         if len(q):
-            self._accepted(r[q], x[q], T[q], h[q], K[:, q], x1[q], f1[q], y1[q], aux1[q],
+            Pg = P if len(q) == len(r) else self.bc.part(r[q])
+            self._accepted(Pg, r[q], x[q], T[q], h[q], K[:, q], x1[q], f1[q], y1[q], aux1[q],
                            rd1[q], err[q])
 
-    def _accepted(self, g, x, T, h, K, x1, f1, y1, aux1, rd1, err):
+    def _accepted(self, Pg, g, x, T, h, K, x1, f1, y1, aux1, rd1, err):
         bc = self.bc
         self.steps[g] += 1
         h_next = h * np.where(err == 0, GROW_MAX, np.minimum(
             GROW_MAX, np.maximum(SHRINK_MIN, SAFETY * np.where(err > 0, err, 1.0) ** -ORDER_EXP)))
-        _, ym, auxm, rdm = bc.deriv(_dense(x, h, K, np.full(len(g), 0.5)), g)
+        _, ym, auxm, rdm = bc.deriv(_dense(x, h, K, np.full(len(g), 0.5)), Pg)
         self.nfev[g] += 1
-        th = self._locate_surfaces(g, x, h, K, ym, auxm, rdm, y1, aux1, rd1)
+        th = self._locate_surfaces(Pg, g, x, h, K, ym, auxm, rdm, y1, aux1, rd1)
         crossed = np.isfinite(th)
         th = np.where(crossed, th, 1.0)
         tm = 0.5 * th
@@ -267,17 +283,18 @@ class BatchStepper:
         if len(c):
             x1, f1, y1, ym = x1.copy(), f1.copy(), y1.copy(), ym.copy()
             x1[c] = _dense(x[c], h[c], K[:, c], th[c])
-            f1[c], y1[c], _, _ = bc.deriv(x1[c], g[c])
-            ym[c] = self._sig_at(g[c], x[c], h[c], K[:, c], tm[c])
+            Pc = bc.part(g[c])
+            f1[c], y1[c], _, _ = bc.deriv(x1[c], Pc)
+            ym[c] = self._sig_at(Pc, x[c], h[c], K[:, c], tm[c])
             self.nfev[g[c]] += 2
-        faulted = self._check_domain(g, x, T, h, K, tm, th, ym, y1)
+        faulted = self._check_domain(Pg, g, x, T, h, K, tm, th, ym, y1)
         self._refine_peaks(g, x, h, K, th, ym, y1)
         halt_th = self._overloads(g, x, T, h, K, (tm, th), (ym, y1))
         stop = faulted | np.isfinite(halt_th)
         for j in np.flatnonzero(np.isfinite(halt_th) & ~faulted):
             v, tc = g[j], halt_th[j]
             Tc = T[j] + tc * h[j]
-            yh = self._sig_at(g[j:j + 1], x[j:j + 1], h[j:j + 1], K[:, j:j + 1],
+            yh = self._sig_at(bc.part(g[j:j + 1]), x[j:j + 1], h[j:j + 1], K[:, j:j + 1],
                               np.array([tc]))[0]
             self._samples(g[j:j + 1], x[j:j + 1], T[j:j + 1], h[j:j + 1], K[:, j:j + 1],
                           np.array([Tc]), yh[None])
@@ -297,13 +314,13 @@ class BatchStepper:
             e = g[cg]
             self.n_events[e] += 1
             self._flip(e)
-            self.f0[e], self.y_prev[e], _, _ = bc.deriv(self.x[e], e)
+            self.f0[e], self.y_prev[e], _, _ = bc.deriv(self.x[e], bc.part(e))
             self.y_last[e] = self.y_prev[e]
             hn = np.where(cg, np.maximum(hn, h[go]), hn)
         self.h[g] = hn
 
     # ------------------------------------------------------------- surfaces
-    def _locate_surfaces(self, g, x, h, K, ym, auxm, rdm, y1, aux1, rd1):
+    def _locate_surfaces(self, Pg, g, x, h, K, ym, auxm, rdm, y1, aux1, rd1):
         """Per variant, the earliest theta at which a surface disagrees with its bit
         (nan where none does), searched as solver._Stepper._locate_surfaces does."""
         bc = self.bc
@@ -311,7 +328,7 @@ class BatchStepper:
         if not bc.n_surf:
             return out
         bits = bc.bits[g]
-        sm, s1 = bc.surface_values(ym, auxm, rdm, g), bc.surface_values(y1, aux1, rd1, g)
+        sm, s1 = bc.surface_values(ym, auxm, rdm, Pg), bc.surface_values(y1, aux1, rd1, Pg)
         crm, cr1 = np.where(bits, sm < 0, sm > 0), np.where(bits, s1 < 0, s1 > 0)
         mid = crm.any(axis=1)
         cr = np.where(mid[:, None], crm, cr1)
@@ -320,11 +337,12 @@ class BatchStepper:
         if not len(p):
             return out
         old = bits[p, s]
+        Pp = bc.part(g[p])
 
         def gval(u):
             xs = _dense(x[p], h[p], K[:, p], lo[p] + u * (hi[p] - lo[p]))
-            _, ys, auxs, rds = bc.deriv(xs, g[p])
-            return bc.surface_values(ys, auxs, rds, g[p])[np.arange(len(p)), s]
+            _, ys, auxs, rds = bc.deriv(xs, Pp)
+            return bc.surface_values(ys, auxs, rds, Pp)[np.arange(len(p)), s]
 
         th = lo[p] + _locate(gval, old, len(p)) * (hi[p] - lo[p])
         np.fmin.at(out, p, th)
@@ -335,8 +353,9 @@ class BatchStepper:
         (solver._Stepper._flip, for the variants e at their events)."""
         bc, live = self.bc, np.asarray(e)
         for _ in range(MAX_EVENT_CASCADE):
-            _, ye, auxe, rde = bc.deriv(self.x[live], live)
-            sv = bc.surface_values(ye, auxe, rde, live)
+            Pl = bc.part(live)
+            _, ye, auxe, rde = bc.deriv(self.x[live], Pl)
+            sv = bc.surface_values(ye, auxe, rde, Pl)
             bits = bc.bits[live]
             flip = np.where(bits, sv < 0, sv > 0)
             has = flip.any(axis=1)
@@ -357,7 +376,7 @@ class BatchStepper:
                     self.x[v, i] = ye[j, model.integrators[i].sig]
                 newly = now & ~was
                 if newly.any():
-                    yn = bc.deriv(self.x[v:v + 1], np.array([v]))[1][0]
+                    yn = bc.deriv(self.x[v:v + 1], bc.part(np.array([v])))[1][0]
                     for i in np.flatnonzero(newly):
                         self.x[v, i] = model.integrators[i].ic_output(yn)
             live, flip = live[has], flip[has]
@@ -366,23 +385,24 @@ class BatchStepper:
                        "switching chatters: the surfaces keep flipping at one instant")
 
     # --------------------------------------------------------------- domains
-    def _check_domain(self, g, x, T, h, K, tm, th, ym, y1):
+    def _check_domain(self, Pg, g, x, T, h, K, tm, th, ym, y1):
         """Locate the first instant a domain check fails in each variant's step; fault it."""
         faulted = np.zeros(len(g), dtype=bool)
         prev = np.zeros(len(g))
         for pt, y in ((tm, ym), (th, y1)):
-            viol = self._violation(y, g)
+            viol = self._violation(y, g, Pg)
             j = np.flatnonzero((viol >= 0) & ~faulted)
             if len(j):
                 a, b = prev[j], pt[j]
+                Pj = self.bc.part(g[j])
 
-                def fun(u, j=j, a=a, b=b):
-                    return self._violation(self._sig_at(g[j], x[j], h[j], K[:, j],
-                                                        a + u * (b - a)), g[j])
+                def fun(u, j=j, a=a, b=b, Pj=Pj):
+                    return self._violation(self._sig_at(Pj, x[j], h[j], K[:, j],
+                                                        a + u * (b - a)), g[j], Pj)
 
                 tc = a + _locate(fun, np.zeros(len(j), dtype=bool), len(j)) * (b - a)
-                yc = self._sig_at(g[j], x[j], h[j], K[:, j], tc)
-                hit = self._domain_at(g[j], T[j] + tc * h[j], yc)
+                yc = self._sig_at(Pj, x[j], h[j], K[:, j], tc)
+                hit = self._domain_at(g[j], T[j] + tc * h[j], yc, Pj)
                 rest = ~hit
                 if rest.any():
                     jr = j[rest]
@@ -412,9 +432,10 @@ class BatchStepper:
                 sj = amps[a]
                 lo, hi = prev[p], th[p]
                 old = self.over[g[p], a]
+                Pp = self.bc.part(g[p])
 
-                def fun(u, p=p, sj=sj, lo=lo, hi=hi):
-                    ys_ = self._sig_at(g[p], x[p], h[p], K[:, p], lo + u * (hi - lo))
+                def fun(u, p=p, sj=sj, lo=lo, hi=hi, Pp=Pp):
+                    ys_ = self._sig_at(Pp, x[p], h[p], K[:, p], lo + u * (hi - lo))
                     return np.abs(ys_[np.arange(len(p)), sj]) - thr[p]
 
                 tc = lo + _locate(fun, old, len(p)) * (hi - lo)
@@ -434,7 +455,7 @@ class BatchStepper:
             stopping = np.isfinite(out) & live
             for j in np.flatnonzero(stopping):
                 v = g[j]
-                yh = self._sig_at(g[j:j + 1], x[j:j + 1], h[j:j + 1], K[:, j:j + 1],
+                yh = self._sig_at(self.bc.part(g[j:j + 1]), x[j:j + 1], h[j:j + 1], K[:, j:j + 1],
                                   out[j:j + 1])[0]
                 self.peaks[v] = np.maximum(self.peaks[v], np.abs(yh))
                 self.halted[v] = (who[v], float(T[j] + out[j] * h[j]))
@@ -456,9 +477,10 @@ class BatchStepper:
         if not len(p):
             return
         sj = amps[j]
+        Pp = self.bc.part(g[p])
 
         def f(t):
-            return np.abs(self._sig_at(g[p], x[p], h[p], K[:, p], t)[np.arange(len(p)), sj])
+            return np.abs(self._sig_at(Pp, x[p], h[p], K[:, p], t)[np.arange(len(p)), sj])
 
         lo, hi = np.zeros(len(p)), th[p].copy()
         u, v = hi - GOLDEN * (hi - lo), lo + GOLDEN * (hi - lo)
@@ -507,7 +529,8 @@ class BatchStepper:
         inner = np.flatnonzero(~at_end)
         if len(inner):
             rr = rows[inner]
-            Y[inner] = self._sig_at(g[rr], x[rr], h[rr], K[:, rr], (Ts[inner] - T[rr]) / h[rr])
+            Y[inner] = self._sig_at(self.bc.part(g[rr]), x[rr], h[rr], K[:, rr],
+                                    (Ts[inner] - T[rr]) / h[rr])
         np.maximum.at(self.peaks, v, np.abs(Y))
         if self.keep:
             self.Ybuf[self.off[v] + ks] = Y

@@ -5,8 +5,8 @@ the linear elements of one level form a linear map of the signals set before the
 ``set_bits`` condenses it: walking the level's linear elements in evaluation order, each
 element's row has the rows of the same-level elements it reads substituted in, so every
 output becomes a short row over integrator outputs, the reference and earlier levels'
-outputs. Evaluating a level is then one gather, one multiply and one segmented sum over
-the condensed entries (``Rows``): its cost grows with the connections, not with the
+outputs. Evaluating a level is then one gather, one multiply and one bincount over the
+condensed entries (``Rows``): its cost grows with the connections, not with the
 square of the signal count. The integrator inputs (D) and the switching surfaces (S)
 are kept as Rows too. Between levels, the nonlinear elements (multipliers, square-root
 and division forms, function generators) are evaluated as one numpy operation per kind.
@@ -24,38 +24,34 @@ from ..blocks.kind import ONE
 class Rows:
     """A sparse linear map: out[..., i] = sum_k coef[..., k] * v[..., src[k]], k in row i.
 
-    ``entries`` are (row, source, coefficient) grouped by row in increasing order; a
-    row without entries gets one of coefficient 0 so the segmented sum (reduceat) sees
-    every row. ``coef`` may carry a leading variant axis (a sweep), the pattern
-    (``src``, ``starts``) is shared.
+    ``entries`` are (row, source, coefficient) triples, several per row allowed; the sum
+    per row is one bincount over the products. ``coef`` may carry a leading variant axis
+    (a sweep), the pattern (``row``, ``src``) is shared.
     """
 
     def __init__(self, n_rows, entries):
-        rows = [r for r, _, _ in entries]
-        if any(b < a for a, b in zip(rows, rows[1:])):
-            entries = sorted(entries, key=lambda e: e[0])
-        have = {r for r, _, _ in entries}
-        if len(have) < n_rows:
-            entries = sorted(list(entries) + [(r, ONE, 0.0) for r in range(n_rows)
-                                              if r not in have], key=lambda e: e[0])
         self.n_rows = n_rows
         self.row = np.array([r for r, _, _ in entries], dtype=int)
         self.src = np.array([s for _, s, _ in entries], dtype=int)
         self.coef = np.array([c for _, _, c in entries], dtype=float)
-        self.starts = np.flatnonzero(np.r_[True, self.row[1:] != self.row[:-1]]) \
-            if len(entries) else np.zeros(0, dtype=int)
-
-    @classmethod
-    def from_dense(cls, M):
-        r, c = np.nonzero(M)
-        return cls(M.shape[0], list(zip(r.tolist(), c.tolist(), M[r, c].tolist())))
+        self._flat = {}
 
     def apply(self, v, coef=None):
         """The map applied to v (..., n_src); ``coef`` overrides the coefficients."""
-        if not self.n_rows:
-            return np.zeros(v.shape[:-1] + (0,))
-        c = self.coef if coef is None else coef
-        return np.add.reduceat(c * v[..., self.src], self.starts, axis=-1)
+        return sum_rows(self, (self.coef if coef is None else coef) * v[..., self.src])
+
+
+def sum_rows(rows, prod):
+    """out[..., i] = the sum of prod[..., k] over the entries k of row i (rows.row), with
+    prod (n_entries,) or (b, n_entries): one bincount (over a flattened index for b rows)."""
+    n = rows.n_rows
+    if prod.ndim == 1:
+        return np.bincount(rows.row, weights=prod, minlength=n)
+    b = prod.shape[0]
+    flat = rows._flat.get(b)
+    if flat is None:
+        flat = rows._flat[b] = (rows.row[None, :] + n * np.arange(b)[:, None]).ravel()
+    return np.bincount(flat, weights=prod.ravel(), minlength=b * n).reshape(b, n)
 
 
 def condense(lin, bits):
@@ -84,7 +80,8 @@ class Circuit:
         n = model.n_sig
         self.n_sig = n
         self.int_sig = np.array([el.sig for el in model.integrators], dtype=int)
-        self.D = Rows.from_dense(model.D)
+        self.D = Rows(len(model.integrators), [(el.state, s, c) for el in model.integrators
+                                               for s, c in el.d_row()])
         ns = len(model.surfaces)
         self.S = Rows(ns, [(i, j, c) for i, s in enumerate(model.surfaces) for j, c in s.row])
         self.off0 = np.array([s.off0 for s in model.surfaces], dtype=float)
