@@ -235,16 +235,18 @@ class BatchStepper:
                        "circuit unstable or the tolerance too tight?")
         h = np.minimum(np.minimum(self.h[r], self.max_step[r]), self.T_end[r] - T)
         K = np.empty((7, len(r), n))
+        K2 = K.reshape(7, -1)           # the stages as rows: one matrix product per combination
+        hb = h[:, None]
         K[0] = self.f0[r]
         for i in range(1, 6):
-            K[i] = bc.deriv(x + h[:, None] * np.tensordot(_AM[i], K[:i], 1), P)[0]
-        x1 = x + h[:, None] * np.tensordot(_B[:6], K[:6], 1)
+            K[i] = bc.deriv(x + hb * (_AM[i] @ K2[:i]).reshape(x.shape), P)[0]
+        x1 = x + hb * (_B[:6] @ K2[:6]).reshape(x.shape)
         f1, y1, aux1, rd1 = bc.deriv(x1, P)
         K[6] = f1
         self.nfev[r] += 6
         if n:
             scale = self.atol[r, None] + self.rtol[r, None] * np.maximum(np.abs(x), np.abs(x1))
-            err = np.sqrt(np.mean((h[:, None] * np.tensordot(_E, K, 1) / scale) ** 2, axis=1))
+            err = np.sqrt(np.mean((hb * (_E @ K2).reshape(x.shape) / scale) ** 2, axis=1))
         else:
             err = np.zeros(len(r))
         fin = np.isfinite(err)

@@ -1,0 +1,118 @@
+"""The 1000-variant sweep of ``appendix-c`` beside one single run and a loop of LSODA runs.
+
+    python benchmarks/bench_sweep.py [--omega 40] [--ga 25] [--lsoda-every 1]
+
+In one process, so the ratios hold on a shared machine:
+  1. one single run of case ``appendix-c`` (eai680.run: compile and run);
+  2. eai680.sweep over omega 10..300 rad/s (--omega values) x G_a 0.05..0.2 (--ga values),
+     one vectorised batch, compile of every variant included;
+  3. a loop of scipy solve_ivp LSODA runs (rtol 1e-8) of the hand-written unscaled
+     equations, one per variant (every --lsoda-every-th variant is timed and the time
+     scaled to all of them, to keep the benchmark short), with the largest difference of
+     the final Y_c between the sweep and LSODA as a check that both solved the same thing.
+Targets (issue 10): the sweep at most 10x the single run, at least 10x faster than the
+LSODA loop.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+import eai680  # noqa: E402
+
+PATCH = os.path.join(ROOT, "patches", "copying_system.patch")
+CASE = "appendix-c"
+LSODA_RTOL = 1e-8
+LSODA_ATOL = [1e-13, 1e-11, 1e-8, 1e-14]   # Y_c in, Ydot_c in/s, P_L psi, CTN in-s
+
+
+def copying_rhs(p):
+    """The unscaled copying-system equations written by hand, as a user of scipy would
+    (the equations of tests/reference/physics.py's docstring; ramp input, e_o >= 0)."""
+    Kv = p["C_d"] * p["G_a"] / math.sqrt(p["rho"])
+    Kh = math.sqrt(2.0 / p["rho"]) * p["C_d"] * p["A_h"]
+    k = 2.0 * p["beta_e"] / p["V_o"]
+    gc = abs(p["G_ctn"] * math.sin(math.radians(p["gamma"])))
+    A, B, m, G_m, e_o, P_s, L_t = (p[n] for n in ("A", "B", "m", "G_m", "e_o", "P_s", "L_t"))
+    F1, F2, eps, omega, rate, X_total = (p[n] for n in ("F1", "F2", "eps", "omega", "Xdot_c",
+                                                        "X_total"))
+    t_stop = X_total / abs(rate)
+
+    def rhs(t, y):
+        Y, V, P, _ = y
+        X = rate * t if t < t_stop else math.copysign(X_total, rate)
+        e = (X - Y) / G_m
+        ee = e - e_o if e > e_o else (e + e_o if e < -e_o else 0.0)
+        rad = P_s - math.copysign(P, e) if e != 0 else P_s
+        Q_L = Kv * ee * math.sqrt(rad) if rad > 0 else 0.0
+        Q_h = Kh * math.copysign(math.sqrt(abs(P)), P)
+        F = (F1 + F2 * V) * (1.0 + eps * math.sin(omega * t))
+        return (V, (P * A - B * V - F) / m, k * (Q_L - A * V - L_t * P - Q_h), gc * abs(e))
+    return rhs
+
+
+def measure(n_omega=40, n_ga=25, lsoda_every=1, out=sys.stdout):
+    """Run the three and print the table; returns the figures as a dict."""
+    from scipy.integrate import solve_ivp
+    patch = eai680.load(PATCH)
+    t0 = time.perf_counter()
+    single = eai680.run(patch, case=CASE)
+    t_single = time.perf_counter() - t0
+    vary = {"omega": f"10:300:{n_omega}", "G_a": f"0.05:0.2:{n_ga}"}
+    t0 = time.perf_counter()
+    sw = eai680.sweep(patch, case=CASE, vary=vary)
+    t_sweep = time.perf_counter() - t0
+    n = len(sw)
+    base = dict(single.model.values.params)
+    until = single.t[-1]
+    timed, diffs, t_lsoda = 0, [], 0.0
+    for v in range(0, n, lsoda_every):
+        p = dict(base, omega=sw.value("omega")[v], G_a=sw.value("G_a")[v])
+        t0 = time.perf_counter()
+        sol = solve_ivp(copying_rhs(p), (0.0, until), [0.0, 0.0, 0.0, 0.0], method="LSODA",
+                        rtol=LSODA_RTOL, atol=LSODA_ATOL)
+        t_lsoda += time.perf_counter() - t0
+        timed += 1
+        if sol.success and sw.status[v] in ("ok", "overload"):
+            diffs.append(abs(sol.y[0, -1] - sw.final("Y_c")[v]))
+    t_loop = t_lsoda * n / timed
+    status = dict(zip(*np.unique(sw.status, return_counts=True)))
+    steps = [r.stats["steps"] for r in sw.runs if r is not None]
+    rows = [
+        ("single run appendix-c (compile + run)", f"{t_single:.3f} s",
+         f"{single.result.stats['steps']} steps"),
+        (f"eai680.sweep, {n} variants (omega x G_a), one batch", f"{t_sweep:.3f} s",
+         f"{t_sweep / t_single:.1f}x the single run; steps per variant "
+         f"{min(steps)}..{max(steps)}; {', '.join(f'{c} {s}' for s, c in status.items())}"),
+        (f"loop of {n} scipy LSODA runs (rtol {LSODA_RTOL:g})", f"{t_loop:.3f} s",
+         f"{timed} timed{' and scaled' if timed < n else ''}; the sweep is "
+         f"{t_loop / t_sweep:.1f}x faster; final Y_c agrees within "
+         f"{max(diffs) if diffs else float('nan'):.1e} in"),
+    ]
+    w = max(len(r[0]) for r in rows)
+    for what, wall, note in rows:
+        print(f"{what:<{w}}  {wall:>10}  {note}", file=out)
+    return {"single": t_single, "sweep": t_sweep, "lsoda_loop": t_loop, "variants": n}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--omega", type=int, default=40, help="omega values (default 40)")
+    ap.add_argument("--ga", type=int, default=25, help="G_a values (default 25)")
+    ap.add_argument("--lsoda-every", type=int, default=1,
+                    help="time every k-th LSODA run and scale (default 1: all)")
+    args = ap.parse_args(argv)
+    measure(args.omega, args.ga, max(args.lsoda_every, 1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
