@@ -53,8 +53,9 @@ class VariantRun:
 
     def result(self) -> RunResult:
         """As a single run's RunResult (traces required)."""
-        return RunResult(self.model, self.T, self.Y, self.peaks, self.overloads, self.events,
-                         self.stats, self.halted)
+        return RunResult(model=self.model, T=self.T, Y=self.Y, peaks=self.peaks,
+                         overloads=self.overloads, events=self.events, stats=self.stats,
+                         halted=self.halted)
 
 
 def _dense(x0, h, K, theta):
