@@ -534,7 +534,10 @@ class BatchStepper:
             rr = rows[inner]
             Y[inner] = self._sig_at(self.bc.part(g[rr]), x[rr], h[rr], K[:, rr],
                                     (Ts[inner] - T[rr]) / h[rr])
-        np.maximum.at(self.peaks, v, np.abs(Y))
+        # rows are grouped by variant (rows is sorted): one maximum per variant
+        first = np.flatnonzero(np.r_[True, rows[1:] != rows[:-1]])
+        gv = g[rows[first]]
+        self.peaks[gv] = np.maximum(self.peaks[gv], np.maximum.reduceat(np.abs(Y), first, axis=0))
         if self.keep:
             self.Ybuf[self.off[v] + ks] = Y
         self.k_next[g] = np.maximum(k0, k1)
