@@ -22,7 +22,7 @@ non-finite output) or halts at an overload stops there and is reported; the othe
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -49,7 +49,6 @@ class VariantRun:
     fault: RunFault | None = None
     T: np.ndarray | None = None   # samples, when traces were asked for
     Y: np.ndarray | None = None
-    extra: dict = field(default_factory=dict)
 
     def result(self) -> RunResult:
         """As a single run's RunResult (traces required)."""
