@@ -199,3 +199,16 @@ def test_sweep_columns_name_every_label_and_amplifier(patches_dir):
     assert cols[:2] == ["variant", "until"]
     assert all(f"peak_MU_{a}" in cols for a in sw.amplifiers)
     assert all(f"{lab}_final" in cols and f"{lab}_peak" in cols for lab in sw.labels)
+
+
+def test_variants_of_different_structure_run_as_separate_batches(write_patch):
+    """clip = 0 has no saturation surfaces, clip = 1.2 has them: two batches, each
+    variant still its single run (the clipped ramp holds at 1.2 MU)."""
+    path = write_patch("[machine]\nuntil = 1.5\nsample = 0.01\n[elements]\n"
+                       "A001 int in=-1 label=[x/1]\n")
+    sw = eai680.sweep(path, vary={"clip": [0, 1.2, 0]}, traces=True)
+    assert list(sw.status) == ["overload", "overload", "overload"]
+    assert abs(sw.final("x")[1] - 1.2) < 1e-9 and abs(sw.final("x")[0] - 1.5) < 1e-9
+    for v, clip in enumerate((0, 1.2, 0)):
+        single = eai680.run(path, set={"clip": clip})
+        assert_allclose(sw.runs[v].Y, single.result.Y, rtol=0, atol=TOL_MU)
