@@ -212,3 +212,34 @@ def test_variants_of_different_structure_run_as_separate_batches(write_patch):
     for v, clip in enumerate((0, 1.2, 0)):
         single = eai680.run(path, set={"clip": clip})
         assert_allclose(sw.runs[v].Y, single.result.Y, rtol=0, atol=TOL_MU)
+
+
+MODES = """\
+[machine]
+until = 1
+sample = 0.01
+[parameters]
+release = 0.33
+[elements]
+A090 int in=-1 label=[ramp/1]
+A001 int in=+1 ic=A090 mode=IC label=[held/1]
+P001 pot in=-1 k=release
+C01  cmp a=A090 b=P001
+A002 int in=-1 ic=A090 reset=!C01 label=[released/1]
+F01  fn in=A090 points=0:0, 0.3:0.3, 0.6:0, 1:0.4 label=[shape/1]
+"""
+
+
+def test_integrator_modes_and_function_generator_per_variant(write_patch):
+    """Tracking IC, reset logic releasing an integrator at a variant's own instant, and a
+    function generator's latched segment: each variant its single run, and the released
+    integrator follows its closed form (-T until the release, then rising at 1/s)."""
+    path = write_patch(MODES)
+    sw = eai680.sweep(path, vary={"release": [0.2, 0.33, 0.5]}, traces=True)
+    assert list(sw.status) == ["ok"] * 3
+    assert_same_as_single_runs(sw, path)
+    for v, rel in enumerate((0.2, 0.33, 0.5)):
+        r = sw.runs[v]
+        col = r.model.sig_index["A002"]
+        expect = np.where(r.T < rel, -r.T, -rel + (r.T - rel))
+        assert_allclose(r.Y[:, col], expect, rtol=0, atol=1e-9)
