@@ -521,7 +521,8 @@ class BatchStepper:
         if not cnt.any():
             return
         rows = np.repeat(np.arange(len(g)), cnt)
-        ks = np.concatenate([np.arange(a, b) for a, b in zip(k0[cnt > 0], k1[cnt > 0])])
+        start = np.cumsum(cnt) - cnt                  # each variant's first row
+        ks = k0[rows] + np.arange(len(rows)) - start[rows]
         v = g[rows]
         Ts = np.where(ks < self.n_grid[v], ks * self.sT[v], self.T_end[v])
         at_end = np.abs(Ts - T1[rows]) <= 1e-14 * np.maximum(1.0, T1[rows])
