@@ -243,3 +243,16 @@ def test_integrator_modes_and_function_generator_per_variant(write_patch):
         col = r.model.sig_index["A002"]
         expect = np.where(r.T < rel, -r.T, -rel + (r.T - rel))
         assert_allclose(r.Y[:, col], expect, rtol=0, atol=1e-9)
+
+
+def test_python_api_messages_name_its_arguments(patches_dir):
+    """From Python the messages say vary / set, as the API's other messages do."""
+    path = str(patches_dir / "bouncing_ball.patch")
+    with pytest.raises(eai680.UsageError, match=r"^vary nosuch: not a parameter, pot or "
+                                                r"machine setting of"):
+        eai680.sweep(path, vary={"nosuch": [1, 2]})
+    with pytest.raises(eai680.UsageError, match=r"^vary h=1:2: expected START:STOP:N"):
+        eai680.sweep(path, vary=["h=1:2"])
+    with pytest.raises(eai680.UsageError, match=r"^machine setting 'rtol' must be between 0 "
+                                                r"and 1, got 2 \(from vary rtol\)$"):
+        eai680.sweep(path, vary={"rtol": "2"})
