@@ -198,13 +198,19 @@ def bench_writer(table, repeat, quick):
 
 # ------------------------------------------------------------------ 2. sweep
 def bench_sweep(table, repeat, quick, single):
-    """Slot: the 1000-variant sweep (omega 10..300 rad/s x G_a .05..0.2), emulator
-    (eai680.sweep, one vectorised batch) against a loop of scipy LSODA runs."""
-    if not hasattr(eai680, "sweep"):
-        table.add("sweep", "1000 variants, omega 10..300 x G_a .05..0.2",
-                  note="not measured: eai680.sweep does not exist yet")
-        return
-    table.add("sweep", "1000 variants", note="eai680.sweep exists: fill this slot")
+    """The 1000-variant sweep (omega 10..300 rad/s x G_a .05..0.2): eai680.sweep (one
+    vectorised batch) against one single run and a loop of scipy LSODA runs on the
+    hand-written equations (benchmarks/bench_sweep.py measures; every 10th LSODA run is
+    timed and scaled, to keep the benchmark short)."""
+    import bench_sweep
+    n_omega, n_ga, until = (2, 2, 0.05) if quick else (40, 25, None)
+    f = bench_sweep.measure(n_omega, n_ga, 1 if quick else 10, until=until, out=None)
+    n = f["variants"]
+    table.add("sweep", "appendix-c single run (compile + run)", f["single"])
+    table.add("sweep", f"eai680.sweep, {n} variants, one batch", f["sweep"],
+              note=f"{f['sweep'] / f['single']:.1f}x the single run (target <= 10x)")
+    table.add("sweep", f"loop of {n} scipy LSODA runs", f["lsoda_loop"],
+              note=f"the sweep is {f['lsoda_loop'] / f['sweep']:.2f}x faster (target >= 10x)")
 
 
 # ------------------------------------------------------ 3. N oscillators

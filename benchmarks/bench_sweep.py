@@ -16,7 +16,6 @@ LSODA loop.
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import sys
 import time
@@ -25,8 +24,10 @@ import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import eai680  # noqa: E402
+from bench_peers import copying_rhs  # noqa: E402  (the hand-written unscaled equations)
 
 PATCH = os.path.join(ROOT, "patches", "copying_system.patch")
 CASE = "appendix-c"
@@ -34,41 +35,17 @@ LSODA_RTOL = 1e-8
 LSODA_ATOL = [1e-13, 1e-11, 1e-8, 1e-14]   # Y_c in, Ydot_c in/s, P_L psi, CTN in-s
 
 
-def copying_rhs(p):
-    """The unscaled copying-system equations written by hand, as a user of scipy would
-    (the equations of tests/reference/physics.py's docstring; ramp input, e_o >= 0)."""
-    Kv = p["C_d"] * p["G_a"] / math.sqrt(p["rho"])
-    Kh = math.sqrt(2.0 / p["rho"]) * p["C_d"] * p["A_h"]
-    k = 2.0 * p["beta_e"] / p["V_o"]
-    gc = abs(p["G_ctn"] * math.sin(math.radians(p["gamma"])))
-    A, B, m, G_m, e_o, P_s, L_t = (p[n] for n in ("A", "B", "m", "G_m", "e_o", "P_s", "L_t"))
-    F1, F2, eps, omega, rate, X_total = (p[n] for n in ("F1", "F2", "eps", "omega", "Xdot_c",
-                                                        "X_total"))
-    t_stop = X_total / abs(rate)
-
-    def rhs(t, y):
-        Y, V, P, _ = y
-        X = rate * t if t < t_stop else math.copysign(X_total, rate)
-        e = (X - Y) / G_m
-        ee = e - e_o if e > e_o else (e + e_o if e < -e_o else 0.0)
-        rad = P_s - math.copysign(P, e) if e != 0 else P_s
-        Q_L = Kv * ee * math.sqrt(rad) if rad > 0 else 0.0
-        Q_h = Kh * math.copysign(math.sqrt(abs(P)), P)
-        F = (F1 + F2 * V) * (1.0 + eps * math.sin(omega * t))
-        return (V, (P * A - B * V - F) / m, k * (Q_L - A * V - L_t * P - Q_h), gc * abs(e))
-    return rhs
-
-
-def measure(n_omega=40, n_ga=25, lsoda_every=1, out=sys.stdout):
-    """Run the three and print the table; returns the figures as a dict."""
+def measure(n_omega=40, n_ga=25, lsoda_every=1, until=None, out=sys.stdout):
+    """Run the three (``until``: problem seconds, default the case's), print them to
+    ``out`` (None: not printed); returns the figures as a dict."""
     from scipy.integrate import solve_ivp
     patch = eai680.load(PATCH)
     t0 = time.perf_counter()
-    single = eai680.run(patch, case=CASE)
+    single = eai680.run(patch, case=CASE, until=until)
     t_single = time.perf_counter() - t0
     vary = {"omega": f"10:300:{n_omega}", "G_a": f"0.05:0.2:{n_ga}"}
     t0 = time.perf_counter()
-    sw = eai680.sweep(patch, case=CASE, vary=vary)
+    sw = eai680.sweep(patch, case=CASE, vary=vary, until=until)
     t_sweep = time.perf_counter() - t0
     n = len(sw)
     base = dict(single.model.values.params)
@@ -98,7 +75,7 @@ def measure(n_omega=40, n_ga=25, lsoda_every=1, out=sys.stdout):
          f"{max(diffs) if diffs else float('nan'):.1e} in"),
     ]
     w = max(len(r[0]) for r in rows)
-    for what, wall, note in rows:
+    for what, wall, note in rows if out is not None else ():
         print(f"{what:<{w}}  {wall:>10}  {note}", file=out)
     return {"single": t_single, "sweep": t_sweep, "lsoda_loop": t_loop, "variants": n}
 

@@ -28,7 +28,9 @@ def test_bench_peers_quick_runs_every_section():
     # the oscillators against their exact solution, at rtol 1e-8 / atol 1e-10 MU
     assert float(rows["N=2 (13 signals) emulator run"][4]) < 1e-6
     assert float(rows["N=2 (13 signals) scipy RK45"][4]) < 1e-6
-    assert "eai680.sweep" in rows["1000 variants, omega 10..300 x G_a .05..0.2"][5]
+    # the sweep section at 2 x 2 variants: the sweep, one single run, the LSODA loop
+    assert "x the single run" in rows["eai680.sweep, 4 variants, one batch"][5]
+    assert "faster" in rows["loop of 4 scipy LSODA runs"][5]
 
 
 def test_peer_circuit_is_the_emulators_circuit(patches_dir):
