@@ -27,9 +27,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import RunFault
-from .solver import (_A, _B, _E, _P, EVENT_XTOL, GOLDEN, GROW_MAX, MAX_EVENT_CASCADE,
-                     MAX_STEP_SAMPLES, MAX_STEPS, ORDER_EXP, PEAK_ITERATIONS, SAFETY,
-                     SHRINK_MIN, Overload, RunResult)
+from .dopri import _A, _B, _E, _P, GROW_MAX, ORDER_EXP, SAFETY, SHRINK_MIN
+from .solver import (EVENT_XTOL, GOLDEN, MAX_EVENT_CASCADE, MAX_STEP_SAMPLES,
+                     PEAK_ITERATIONS, Overload, RunResult)
 
 _AM = [np.array(a) for a in _A]
 LOCATE_ITERATIONS = 200   # as the single run's regula falsi
@@ -108,6 +108,7 @@ class BatchStepper:
         self.max_step = col(lambda m, mc: mc["max_step"] if mc["max_step"] > 0
                             else MAX_STEP_SAMPLES * m.sample_T)
         self.thr = col(lambda m, mc: mc["overload"])
+        self.max_steps = col(lambda m, mc: mc["max_steps"])
         self.halt = col(lambda m, mc: mc["halt"]) > 0
         self.check_sqrt = col(lambda m, mc: mc["sqrt_negative"]) == 0
         self.ts = col(lambda m, mc: m.time_scale)
@@ -229,10 +230,11 @@ class BatchStepper:
         n = bc.n_int
         P = self._part(r)
         x, T = self.x[r], self.T[r]
-        over_steps = (self.steps[r] + self.rejected[r]) > MAX_STEPS
+        over_steps = (self.steps[r] + self.rejected[r]) > self.max_steps[r]
         for v in r[over_steps]:
-            self._fail(v, float(self.T[v]), "solver", f"more than {MAX_STEPS} steps; is the "
-                       "circuit unstable or the tolerance too tight?")
+            self._fail(v, float(self.T[v]), "solver", f"more than {self.max_steps[v]:g} steps "
+                       "(machine setting max_steps); is the circuit unstable or the tolerance "
+                       "too tight?")
         h = np.minimum(np.minimum(self.h[r], self.max_step[r]), self.T_end[r] - T)
         K = np.empty((7, len(r), n))
         K2 = K.reshape(7, -1)           # the stages as rows: one matrix product per combination
