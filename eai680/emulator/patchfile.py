@@ -447,6 +447,19 @@ def _parse_equation(body, n, path, comment, err):
     return Equation(target, deriv, expr, rhs.strip(), Loc(path, n, col), vcol + lead, comment)
 
 
+
+def split_fields(rest: str, col: int) -> list:
+    """The ``key=value`` parts of a line's text after its keyword, each with its column
+    (``rest`` starts at column ``col``); the one splitting rule of patches and problems."""
+    text = rest.strip()
+    pos = col + len(rest) - len(rest.lstrip())
+    parts, last = [], 0
+    for m in _FIELD_SPLIT.finditer(text):
+        parts.append((text[last:m.start()], pos + last))
+        last = m.end()
+    parts.append((text[last:], pos + last))
+    return parts
+
 def _parse_element(body, n, path, comment, err):
     m = re.match(r"^(\s*)(\S+)(\s+)(\S+)(.*)$", body)
     if not m:
@@ -473,15 +486,7 @@ def _parse_element(body, n, path, comment, err):
     fields, cols = {}, {}
     rest_col = col_kw + len(kw)
     if rest.strip():
-        lead2 = len(rest) - len(rest.lstrip())
-        text = rest.strip()
-        pos = rest_col + lead2
-        parts, last = [], 0
-        for mm in _FIELD_SPLIT.finditer(text):
-            parts.append((text[last:mm.start()], pos + last))
-            last = mm.end()
-        parts.append((text[last:], pos + last))
-        for part, pcol in parts:
+        for part, pcol in split_fields(rest, rest_col):
             key, eq, val = part.partition("=")
             key = key.strip()
             if not eq or not NAME_RE.match(key):

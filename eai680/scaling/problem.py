@@ -21,14 +21,12 @@ from dataclasses import dataclass, field
 from ..expr import Expr, ExprError, evaluate_all, parse_expr
 from ..emulator.files import read_bytes
 from ..emulator import settings
-from ..emulator.patchfile import CASE_RE, NAME_RE
+from ..emulator.patchfile import CASE_RE, NAME_RE, split_fields
 from ..emulator.sheets import SCALE_PREFIX
 from ..errors import Diagnostic, PatchErrors, UsageError
 
 MAX_PROBLEM_BYTES = 1_000_000
 TIME = "t"                      # the problem's independent variable
-#: a new field starts where blanks are followed by ``name=`` (not ``name==``)
-_FIELD_SPLIT = re.compile(r"\s+(?=[A-Za-z_][A-Za-z0-9_]*\s*=(?!=))")
 _DERIV_RE = re.compile(r"^\s*d\(\s*([A-Za-z_][A-Za-z0-9_]*)\s*\)\s*/\s*dt\s*$")
 SECTIONS = ("machine", "parameters", "variables", "inputs", "equations")
 VAR_FIELDS = ("unit", "max", "scale", "init", "hysteresis", "sign")
@@ -185,13 +183,7 @@ def _fields(rest: str, col: int, line: int, err) -> dict | None:
     text = rest.strip()
     if not text:
         return out
-    pos = col + len(rest) - len(rest.lstrip())
-    parts, last = [], 0
-    for m in _FIELD_SPLIT.finditer(text):
-        parts.append((text[last:m.start()], pos + last))
-        last = m.end()
-    parts.append((text[last:], pos + last))
-    for part, pcol in parts:
+    for part, pcol in split_fields(rest, col):
         key, eq, val = part.partition("=")
         key = key.strip()
         if not eq or not NAME_RE.match(key):
