@@ -245,6 +245,18 @@ def test_random_circuits_compile_and_run_or_give_located_errors(text):
     compile_and_run(text)
 
 
+def test_a_comparator_chattering_with_no_integrator_runs_or_faults():
+    """Found by EAI680_FUZZ=5000: a switch and the comparator that controls it, in a
+    circuit with no integrator, reached the sliding check with an empty state
+    (ValueError from numpy's max of an empty array)."""
+    compile_and_run("[machine]\nuntil = 2\nsample = 0.1\nmax_steps = 500\nhalt = 1\n"
+                    "sqrt_negative = 1\n[parameters]\na = 0.5\nb = -0.2\n[elements]\n"
+                    "P001 pot in=+1 k=0.1 label=[x/1]\nA003 abs in=+1 label=[x/1]\n"
+                    "S01 switch in=+1 ctl=!C02 label=[x/1]\nP003 pot in=+1 k=0.1\n"
+                    "F01 fn in=S01 points=-1:1, 0:0, 0.5:0.2, 1:1\n"
+                    "A004 sum in=+1 max=0 min=0\nC02 cmp a=S01\n")
+
+
 def _crashes(text):
     try:
         compile_and_run(text)

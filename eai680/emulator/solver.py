@@ -601,6 +601,11 @@ class _Stepper:
         return self.alt
 
     def _try_slide(self, flipped):
+        """Enter sliding on the first flipped surface that both sides push onto. With no
+        integrator nothing moves along a surface: a flip is then an algebraic chatter,
+        which the Zeno check reports."""
+        if not len(self.x):
+            return
         for j in np.flatnonzero(flipped):
             c0, c1 = self._circuits_for(j)
             rates = slides(c0, c1, j, self.x)
