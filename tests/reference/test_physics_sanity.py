@@ -4,7 +4,7 @@ Every check here could fail: steady states are solved in closed form from
 the force balance and the flow balance, the small-signal response is
 compared with the matrix exponential of the linearised equations, and the
 integrator is compared with itself (other method, other sampling, mirrored
-input).  Run:  cd /work/main && python -m pytest -q tests/reference
+input).  Run from the checkout:  python -m pytest -q tests/reference
 """
 
 import math
