@@ -57,8 +57,8 @@ def test_run_writes_trace_and_overloads(cli, patches_dir, tmp_path):
     out = tmp_path / "out"
     rc, stdout, err = cli("run", patches_dir / "first_order_decay.patch", "--out", out)
     assert (rc, err) == (0, "")
-    assert (f"wrote {out / 'trace.csv'}, {out / 'trace.units.csv'} and "
-            f"{out / 'overloads.csv'}") in stdout
+    assert (f"wrote {out / 'trace.csv'}, {out / 'trace.units.csv'}, "
+            f"{out / 'overloads.csv'} and {out / 'run.csv'}") in stdout
     header, rows = read_csv(out / "trace.csv")
     # T, t, each label in problem units, then every analog output in MU, in file order
     assert header == ["T", "t", "v", "P002", "A001", "P001"]

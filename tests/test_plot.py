@@ -49,6 +49,40 @@ def test_intervals_of_a_known_crossing(over):
     assert by["z"].overloads == []                                      # a pot: no lamp
 
 
+def test_the_folder_shades_past_the_threshold_the_run_used(tmp_path, cli):
+    """run.csv records the machine settings in force: with --set overload=1.2 the folder's
+    chart shades x (x = 2 * A001) from t = 2.4 s, where A001 = 0.5 t passes 1.2 MU,
+    as the API's chart does; a folder without run.csv falls back to the default 1 MU."""
+    src = tmp_path / "over.patch"
+    src.write_text(OVER)
+    d = tmp_path / "run12"
+    assert cli("run", src, "--set", "overload=1.2", "--out", d)[0] == 0
+    rd = read_run_dir(str(d))
+    assert rd.machine("overload", None) == 1.2 and rd.sets == ["overload=1.2"]
+    (_, spans), = {c.name: c for c in chart.from_dir(rd)[1]}["x"].overloads
+    assert 2.4 < spans[0][0] <= 2.4 + 0.01 + 1e-9
+    api_spans = {c.name: c for c in chart.from_run(eai680.run(str(src), set=["overload=1.2"]))[1]}
+    np.testing.assert_allclose(api_spans["x"].overloads[0][1], spans, rtol=1e-9)
+    (d / "run.csv").unlink()
+    (_, spans), = {c.name: c for c in chart.from_dir(read_run_dir(str(d)))[1]}["x"].overloads
+    assert 2.0 < spans[0][0] <= 2.0 + 0.01 + 1e-9
+
+
+def test_a_malformed_run_csv_is_an_error_at_its_line(over):
+    _, d = over
+    text = (d / "run.csv").read_text()
+    assert text.startswith("name,value,what\neai680,")
+    (d / "run.csv").write_text(text.replace("machine.overload,1,", "machine.overload,one,"))
+    line = 1 + text.splitlines().index(next(l for l in text.splitlines()
+                                             if l.startswith("machine.overload,")))
+    with pytest.raises(eai680.errors.UsageError,
+                       match=rf"run.csv:{line}: machine.overload: expected a finite number, found 'one'"):
+        read_run_dir(str(d))
+    (d / "run.csv").write_text("setting,value\n")
+    with pytest.raises(eai680.errors.UsageError, match="run.csv:1: expected the columns name,value,what"):
+        read_run_dir(str(d))
+
+
 def test_the_api_and_the_folder_give_the_same_channels(over):
     r, d = over
     t1, c1 = chart.from_run(r)

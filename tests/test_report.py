@@ -214,7 +214,7 @@ def test_unwritable_overloads_csv_replaces_nothing(cli, patches_dir, tmp_path):
     assert rc == 2 and stdout == ""
     assert err.splitlines() == [
         f"this run failed: removed the previous run's {tmp_path / 'trace.csv'}, "
-        f"{tmp_path / 'trace.units.csv'}",
+        f"{tmp_path / 'trace.units.csv'}, {tmp_path / 'run.csv'}",
         f"error: {tmp_path / 'overloads.csv'}: cannot write: is a directory"]
     assert outputs(tmp_path) == ["overloads.csv"]
 
@@ -232,12 +232,12 @@ def test_a_failed_run_removes_the_previous_runs_outputs(cli, patches_dir, write_
     out = tmp_path / "out"
     for bad in (["run", faulty], ["run", good, "--set", "R=oops"], ["run", tmp_path / "none"]):
         assert cli("run", good, "--out", out)[0] == 0
-        assert outputs(out) == ["overloads.csv", "trace.csv", "trace.units.csv"]
+        assert outputs(out) == ["overloads.csv", "run.csv", "trace.csv", "trace.units.csv"]
         rc, stdout, err = cli(*bad, "--out", out)
         assert rc == 2 and stdout == ""
         assert err.splitlines()[0] == (f"this run failed: removed the previous run's "
                                        f"{out / 'trace.csv'}, {out / 'trace.units.csv'}, "
-                                       f"{out / 'overloads.csv'}")
+                                       f"{out / 'overloads.csv'}, {out / 'run.csv'}")
         assert outputs(out) == []                 # nothing stale, no temporary files
     # with nothing to remove, a failure is still one line
     rc, _, err = cli("run", faulty, "--out", out)
@@ -294,3 +294,27 @@ def test_cli_run_streams_the_trace_instead_of_keeping_it(cli, tmp_path, monkeypa
     rc, out, err = cli("run", patch, "--out", tmp_path)
     assert rc == 0, err
     assert (tmp_path / "trace.csv").read_text() == ref
+
+
+def test_run_csv_records_every_number_in_force_exactly(cli, patches_dir, tmp_path):
+    """run.csv: version, patch, case, --set as given, then every parameter and machine
+    setting of the run; each number reads back to the very float the run used."""
+    p = patches_dir / "copying_system.patch"
+    out = tmp_path / "out"
+    assert cli("run", p, "--case", "appendix-c", "--set", "P_s=900", "--set", "rtol=1e-7",
+               "--until", "0.01", "--out", out)[0] == 0
+    with open(out / "run.csv", newline="") as fh:
+        rows = list(csv.reader(fh))
+    assert rows[0] == ["name", "value", "what"]
+    got = {r[0]: r[1] for r in rows[1:]}
+    whats = {r[0]: r[2] for r in rows[1:]}
+    assert (got["eai680"], got["patch"], got["case"]) == (eai680.__version__, str(p), "appendix-c")
+    assert [r[1] for r in rows if r[0] == "set"] == ["P_s=900", "rtol=1e-7"]
+    model = eai680.compile_patch(str(p), case="appendix-c", set=["P_s=900", "rtol=1e-7"],
+                                 until=0.01)
+    params = {k[len("parameter."):]: float(v) for k, v in got.items() if k.startswith("parameter.")}
+    machine = {k[len("machine."):]: float(v) for k, v in got.items() if k.startswith("machine.")}
+    assert params == model.values.params and machine == model.values.machine
+    assert params["P_s"] == 900 and machine["rtol"] == 1e-7 and machine["until"] == 0.01
+    assert whats["parameter.P_s"].endswith("(from --set P_s)")
+    assert whats["machine.overload"].startswith("overload threshold")

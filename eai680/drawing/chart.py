@@ -77,7 +77,8 @@ def from_run(run, names=None):
 
 
 def from_dir(rd, names=None):
-    """(t, channels) of a rundir.RunDir; the threshold is the default unless stated."""
+    """(t, channels) of a rundir.RunDir; overloads shaded past the threshold the run used
+    (its run.csv; the default threshold for a folder written before run.csv existed)."""
     labels = rd.labels
     if labels is None:      # no trace.units.csv: the columns before the first element output
         labels = []
@@ -85,7 +86,7 @@ def from_dir(rd, names=None):
             if _ELEMENT_COLUMN.match(n):
                 break
             labels.append(n)
-    thr = settings.DEFAULTS["overload"]
+    thr = rd.machine("overload", settings.DEFAULTS["overload"])
     t = rd.columns["t"]
     over = {}
     for o in rd.overloads:

@@ -1,4 +1,5 @@
-"""Read a folder written by ``eai680 run``: trace.csv and overloads.csv.
+"""Read a folder written by ``eai680 run``: trace.csv and overloads.csv (and, where the
+run wrote them, trace.units.csv and run.csv).
 
 Both the circuit drawing (peaks and overloaded amplifiers) and the strip chart of a
 run read a run folder through this one reader. Every malformed field is an error
@@ -15,7 +16,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..emulator.files import read_bytes
-from ..emulator.report import OVERLOAD_COLUMNS, TRACE_FIXED, UNITS_COLUMNS, UNITS_FILE
+from ..emulator.report import (MACHINE_PREFIX, OVERLOAD_COLUMNS, RUN_COLUMNS, RUN_FILE,
+                               TRACE_FIXED, UNITS_COLUMNS, UNITS_FILE)
 from ..errors import UsageError
 
 MAX_BYTES = 500_000_000
@@ -32,6 +34,13 @@ class RunDir:
     overloads: list = field(default_factory=list)   # dicts keyed by OVERLOAD_COLUMNS
     units: dict = field(default_factory=dict)       # column -> unit, where recorded
     labels: list | None = None                      # the problem-variable columns, if recorded
+    run: dict = field(default_factory=dict)         # run.csv: name -> value text, if recorded
+    sets: list = field(default_factory=list)        # run.csv: the run's --set assignments
+
+    def machine(self, name, default):
+        """A machine setting the run used (run.csv), or ``default`` for a folder without one."""
+        v = self.run.get(MACHINE_PREFIX + name)
+        return default if v is None else float(v)
 
     def peak(self, name):
         """Peak |value| of a column, or None when the trace has no such column."""
@@ -105,7 +114,29 @@ def read_run_dir(path: str) -> RunDir:
         overloads.append(o)
     rd = RunDir(path, list(header), cols, overloads)
     _read_units(rd, os.path.join(path, UNITS_FILE))
+    _read_run(rd, os.path.join(path, RUN_FILE))
     return rd
+
+
+def _read_run(rd, rp):
+    """run.csv (name, value, what), where the run wrote one; machine settings must be numbers."""
+    if not os.path.exists(rp):
+        return
+    rows = _rows(rp, "a run.csv written by 'eai680 run'")
+    (hl, head), body = rows[0], rows[1:]
+    if tuple(head[:3]) != RUN_COLUMNS:
+        raise UsageError(f"{rp}:{hl}: expected the columns {','.join(RUN_COLUMNS)}, "
+                         f"found {','.join(head)!r}")
+    for line, r in body:
+        if len(r) != len(RUN_COLUMNS):
+            raise UsageError(f"{rp}:{line}: expected {len(RUN_COLUMNS)} fields, found {len(r)}")
+        name, value = r[0], r[1]
+        if name.startswith(MACHINE_PREFIX) and not (_is_number(value) and math.isfinite(float(value))):
+            raise UsageError(f"{rp}:{line}: {name}: expected a finite number, found {value!r}")
+        if name == "set":
+            rd.sets.append(value)
+        else:
+            rd.run[name] = value
 
 
 def _read_units(rd, up):

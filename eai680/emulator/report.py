@@ -1,9 +1,10 @@
 """Reports of a run: the trace (streamed to CSV), its units, the overload table, the summary.
 
-``eai680 run`` writes three files into its output folder, as one unit (see
+``eai680 run`` writes four files into its output folder, as one unit (see
 ``files.OutputSet``): ``trace.csv`` (T, t, each label in problem units, then every
-output in MU), ``trace.units.csv`` (the unit of every trace column) and
-``overloads.csv``. The trace is written by ``TraceWriter``, a sample sink the solver
+output in MU), ``trace.units.csv`` (the unit of every trace column),
+``overloads.csv`` and ``run.csv`` (what was run: patch, case, --set, every parameter
+and machine setting in force, so a run folder explains itself). The trace is written by ``TraceWriter``, a sample sink the solver
 hands rows to in bounded chunks, so a long run never holds its trace in memory; the
 same writer formats an in-memory run (``trace_csv``), so both give the same bytes.
 """
@@ -24,11 +25,15 @@ from .solver import trace_rows
 TRACE_FILE = "trace.csv"
 UNITS_FILE = "trace.units.csv"
 OVERLOADS_FILE = "overloads.csv"
-OUTPUT_FILES = (TRACE_FILE, UNITS_FILE, OVERLOADS_FILE)
+RUN_FILE = "run.csv"
+OUTPUT_FILES = (TRACE_FILE, UNITS_FILE, OVERLOADS_FILE, RUN_FILE)
 
 TRACE_FIXED = ("T", "t")
 UNITS_COLUMNS = ("column", "unit", "what")
 OVERLOAD_COLUMNS = ("element", "label", "first_T", "first_t", "peak_MU", "time_over")
+RUN_COLUMNS = ("name", "value", "what")
+#: run.csv names: the parameters and machine settings carry these prefixes
+PARAMETER_PREFIX, MACHINE_PREFIX = "parameter.", "machine."
 #: trace.csv numbers: 10 significant digits (the run is good to ~1e-8 of full scale)
 TRACE_FORMAT = "%.10g"
 #: numbers formatted by one string operation (rows of a chunk are taken this many
@@ -235,6 +240,40 @@ def overloads_csv(run) -> str:
         w.writerow([o.element, o.label, f"{o.first_T:.8g}", f"{o.first_t:.8g}",
                     f"{o.peak_MU:.6g}", f"{o.time_over:.8g}"])
     return buf.getvalue()
+
+
+def run_csv(model, set_texts=(), version: str = "") -> str:
+    """run.csv: what produced the folder, one (name, value, what) row each: the program
+    version, the patch, the case, each --set assignment as given, then every parameter
+    (``parameter.NAME``) and every machine setting in force (``machine.NAME``), numbers
+    as the shortest text that reads back to the same float."""
+    from .settings import setting
+    v = model.values
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(RUN_COLUMNS)
+    w.writerow(["eai680", version, "program version"])
+    w.writerow(["patch", model.patch.path, "patch file"])
+    w.writerow(["case", v.case or "", "case run (empty: none)"])
+    w.writerows(["set", text, "a --set assignment, as given"] for text in set_texts)
+    for name in sorted(v.params):
+        a = model.patch.parameter(name)
+        what = (a.comment or "").strip() if a is not None else ""
+        if name in v.overridden:
+            what = f"{what} (from {v.overridden[name]})".strip()
+        w.writerow([PARAMETER_PREFIX + name, _exact(v.params[name]), what])
+    for name, value in v.machine.items():
+        s = setting(name)
+        what = s.doc if s is not None else ""
+        if s is not None and s.unit:
+            what += f" ({s.unit})"
+        w.writerow([MACHINE_PREFIX + name, _exact(value), what])
+    return buf.getvalue()
+
+
+def _exact(value) -> str:
+    """A number as the shortest text that reads back to the same float."""
+    return repr(float(value)).removesuffix(".0") if isinstance(value, (int, float)) else str(value)
 
 
 def summary(run, stats: LabelStats | None = None, verbose: bool = False) -> str:

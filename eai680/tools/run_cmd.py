@@ -4,6 +4,7 @@ from __future__ import annotations
 import os
 import sys
 
+from .. import __version__
 from ..emulator import report
 from ..emulator.api import CLI_WORDS, check, compile_patch, run
 from ..emulator.files import OutputSet
@@ -14,8 +15,8 @@ from .common import (EXIT_BAD_INPUT, EXIT_OK, EXIT_OVERLOAD, add_case_arguments,
 
 
 def add_parsers(sub):
-    p = sub.add_parser("run", help="run a patch and write trace.csv, trace.units.csv and "
-                                   "overloads.csv")
+    p = sub.add_parser("run", help="run a patch and write trace.csv, trace.units.csv, "
+                                   "overloads.csv and run.csv")
     p.add_argument("patch")
     add_case_arguments(p)
     p.add_argument("--until", type=float, help="run length, problem seconds")
@@ -69,6 +70,7 @@ def _run_into(out: OutputSet, args):
         progress.done()
     out.write(report.UNITS_FILE, report.units_csv(writer.layout))
     out.write(report.OVERLOADS_FILE, report.overloads_csv(r))
+    out.write(report.RUN_FILE, report.run_csv(model, args.set or (), __version__))
     return r, writer.stats, out.commit()
 
 
