@@ -80,6 +80,11 @@ class Expr:
     def is_constant(self) -> bool:
         return not self.names
 
+    @property
+    def calls_function(self) -> bool:
+        """True when the expression applies a function (sqrt, abs, ...), not just arithmetic."""
+        return any(isinstance(n, ast.Call) for n in ast.walk(self.tree))
+
 
 def parse_expr(text: str) -> Expr:
     """Check ``text`` and return an Expr; raise ExprError naming the column."""

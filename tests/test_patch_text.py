@@ -102,6 +102,18 @@ def test_malformed_label_scale_is_an_error_at_its_column():
     assert msg.startswith("label [x/(s_x]: the scale '(s_x' is not an expression")
 
 
+def test_a_scale_grouped_in_parentheses_is_a_scale_with_its_column(tmp_path):
+    """label=[y/(2*s_y)] was taken as a description (any '(' did) and the y column vanished;
+    only a function in the scale ([P_L/sqrt(s_PL)]) makes a label a description."""
+    p = tmp_path / "t.patch"
+    p.write_text("[parameters]\ns_y = 0.25\n[elements]\nP001 pot in=+1 k=0.5\n"
+                 "A001 sum in=P001 label=[-y/(2*s_y)]\nA002 sum in=P001 label=[z/sqrt(s_y)]\n")
+    r = eai680.run(str(p), until=0.01)
+    assert r.labels == ["y"]
+    # A001 = -0.5 MU = [-y/(2*s_y)], so y = 0.5 * 2 * 0.25
+    assert r.trace("y")[-1] == pytest.approx(0.25, abs=1e-12)
+
+
 def test_a_source_listed_twice_is_a_warning(tmp_path, cli):
     """in=P003, P003 silently doubled the gain."""
     p = tmp_path / "t.patch"

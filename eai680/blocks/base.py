@@ -191,9 +191,10 @@ def parse_field(spec: FieldSpec, text: str, col: int):
             at = col + len(text) - len(text.lstrip()) + m.start(3) + exc.col
             raise FieldParseError(f"label {s}: the scale '{scale}' is not an expression "
                                   f"({exc})", at) from None
-        if "(" in scale:
+        if scale_expr.calls_function:
             # a function in the scale (e.g. [P_L/sqrt(s_PL)]) marks a nonlinear variable:
-            # it describes the output but cannot be unscaled by one factor
+            # it describes the output but cannot be unscaled by one factor; parentheses
+            # that only group ([Y_c/(2*s_X)]) are a scale like any other
             return Label(s, None, 1.0, None, col)
         return Label(s, name, -1.0 if sign == "-" else 1.0, scale_expr, col)
     if t == "points":
