@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 import eai680
-from eai680.emulator.compile import compile_patch
+from eai680.emulator.compile import build_model
 from eai680.emulator.patchfile import parse_text
 from eai680.errors import PatchErrors
 
@@ -49,7 +49,7 @@ def diagnostics_of():
     def diags(text: str, case=None, severity="error"):
         src = textwrap.dedent(text).lstrip("\n")
         try:
-            model = compile_patch(parse_text(src, "t.patch"), case)
+            model = build_model(parse_text(src, "t.patch"), case)
             found = model.diagnostics
         except PatchErrors as exc:
             found = exc.diagnostics

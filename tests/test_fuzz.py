@@ -21,7 +21,7 @@ from hypothesis.errors import NoSuchExample
 from hypothesis import strategies as st
 
 from eai680.blocks import KINDS
-from eai680.emulator.compile import compile_patch
+from eai680.emulator.compile import build_model
 from eai680.expr import ExprError, FUNCTIONS, parse_expr
 from eai680.emulator.patchfile import parse_text
 from eai680.emulator.settings import BY_NAME as MACHINE_SETTINGS
@@ -123,7 +123,7 @@ def check_text(text):
         return
     for case in [None] + list(patch.cases):
         try:
-            model = compile_patch(patch, case)
+            model = build_model(patch, case)
         except PatchErrors as exc:
             assert_has_lines(exc, n)
         else:
@@ -229,7 +229,7 @@ def compile_and_run(text):
     n = len(text.splitlines())
     patch = parse_text(text, "f.patch")
     try:
-        model = compile_patch(patch)
+        model = build_model(patch)
     except PatchErrors as exc:
         assert_has_lines(exc, n)
         return

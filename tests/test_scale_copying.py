@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 import eai680
-from eai680.emulator.compile import compile_patch
+from eai680.emulator.compile import build_model
 from eai680.emulator.patchfile import parse_text
 from eai680.emulator.sheets import pot_sheet
 from eai680.emulator.static import static_check
@@ -142,10 +142,10 @@ def test_generated_patch_compiles_every_case_and_agrees_statically(generated):
     patch = eai680.load(generated)
     assert patch.equations, "the patch carries the unscaled [equations]"
     for case in patch.cases:
-        model = compile_patch(patch, case)
+        model = build_model(patch, case)
         assert not [d for d in model.diagnostics if d.severity == "error"]
     for case in ("appendix-c", "B-retraction", "step-noload"):
-        res = static_check(compile_patch(patch, case))
+        res = static_check(build_model(patch, case))
         assert res.equations and not res.failures, case
 
 

@@ -18,7 +18,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 import eai680
-from eai680.emulator.compile import compile_patch
+from eai680.emulator.compile import build_model
 from eai680.emulator.static import static_check
 from eai680.scaling.scale import scale_file
 
@@ -96,7 +96,7 @@ def test_scaled_textbook_problem_matches_scipy(tmp_path, patches_dir, name, refe
     path = tmp_path / f"{name}.patch"
     path.write_text(sc.patch, encoding="utf-8")
     patch = eai680.load(str(path))
-    model = compile_patch(patch, case)
+    model = build_model(patch, case)
     assert not [d for d in model.diagnostics if d.severity == "error"]
     res = static_check(model)
     assert res.equations and not res.failures

@@ -9,7 +9,7 @@ import pytest
 
 import eai680
 from eai680.emulator import sheets
-from eai680.emulator.compile import compile_patch
+from eai680.emulator.compile import build_model
 from eai680.emulator.resolve import parse_overrides
 from eai680.errors import UsageError
 
@@ -122,7 +122,7 @@ def test_flags_impossible_poor_unused(write_patch, cli):
     assert by["P003"].flags == ["impossible"]          # 1.2: compile would refuse the patch
     assert by["P004"].flags == ["unused"] and by["P004"].outputs == []
     with pytest.raises(eai680.PatchErrors):
-        compile_patch(eai680.load(path), None, ov)
+        build_model(eai680.load(path), None, ov)
     rc, out, err = cli("pots", path, "--set", "a=0.6")
     assert rc == 1                                     # printed, with the impossible row
     assert "P003" in out and "impossible" in out and "1.2000" in out
@@ -240,7 +240,7 @@ def test_formats(cli, patches_dir):
 
 def test_amplifier_sheet(patches_dir, cli):
     patch = eai680.load(str(patches_dir / "copying_system.patch"))
-    model = compile_patch(patch, "appendix-c")
+    model = build_model(patch, "appendix-c")
     r = eai680.run(model)
     peaks = {e.id: r.peak(e.id) for e in model.elements.values() if e.kind.amplifier}
     rows = {a.id: a for a in sheets.amplifier_sheet(model, peaks)}
@@ -309,7 +309,7 @@ def test_sheet_shows_the_setting_the_run_uses(write_patch, cli, resolution, k, r
         P001 pot in=-1 k={k}
         A001 int in=P001 label=[x/1]
         """)
-    model = compile_patch(eai680.load(path))
+    model = build_model(eai680.load(path))
     assert model.elements["P001"].k == pytest.approx(run_uses, abs=1e-15)
     rows, _ = sheets.pot_sheet(eai680.load(path))
     assert rows[0].value == model.elements["P001"].k and rows[0].setting == setting

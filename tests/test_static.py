@@ -14,7 +14,7 @@ import pytest
 
 import eai680
 from eai680.emulator import static
-from eai680.emulator.compile import compile_patch
+from eai680.emulator.compile import build_model
 from eai680.emulator.patchfile import parse_text
 from eai680.emulator.resolve import parse_overrides
 from eai680.errors import PatchErrors, UsageError
@@ -32,7 +32,7 @@ def source():
 
 
 def _check(text, ic=TEST_IC, sets=(), tol=static.DEFAULT_TOL, at_ic=False):
-    model = compile_patch(parse_text(text, "cs.patch"), CASE, parse_overrides(list(sets)))
+    model = build_model(parse_text(text, "cs.patch"), CASE, parse_overrides(list(sets)))
     return static.static_check(model, static.parse_ic(ic), tol, at_ic=at_ic)
 
 
@@ -229,7 +229,7 @@ def test_test_values_are_distinct_nonzero_and_legal(source):
     """The rule of docs/SHEETS_AND_STATIC.md: value i of the fixed sequence, all halved
     together until nothing overloads (the copying patch needs 2^-3 under Appendix C:
     [e/.020] is 7.5 times the difference of the X_c and Y_c integrators)."""
-    model = compile_patch(parse_text(source, "cs.patch"), CASE)
+    model = build_model(parse_text(source, "cs.patch"), CASE)
     res = static.static_check(model)
     seq = static.test_values(len(model.integrators))
     assert res.held == "at test values, scaled by 2^-3"

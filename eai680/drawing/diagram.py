@@ -13,7 +13,7 @@ import os
 
 from ..blocks import KINDS
 from ..blocks.base import Label
-from ..emulator.compile import compile_patch
+from ..emulator.compile import build_model
 from ..emulator.sheets import pot_sheet, substitute_scales
 from ..errors import UsageError
 from .layout import layout
@@ -27,7 +27,7 @@ def png_available() -> bool:
 
 def diagram(patch, case=None, overrides=None, run=None):
     """(Layout, SVG text) of ``patch`` for ``case``; ``run`` is a rundir.RunDir or None."""
-    model = compile_patch(patch, case, overrides)      # refuses a patch with errors
+    model = build_model(patch, case, overrides)      # refuses a patch with errors
     if not patch.elements:
         raise UsageError(f"{patch.path}: nothing to draw: the patch has no [elements]")
     rows, values = pot_sheet(patch, case, overrides)

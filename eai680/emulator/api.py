@@ -15,7 +15,7 @@ import numpy as np
 
 from ..errors import PatchErrors, UsageError, merge_cases
 from . import static
-from .compile import CompiledModel, compile_patch as _compile
+from .compile import CompiledModel, build_model
 from .edit import parse_items, semantic_diff, set_values, settings_diff
 from .patchfile import Patch, parse_file
 from .resolve import API_WORDS, CLI_WORDS, configurations, default_case, parse_overrides
@@ -79,7 +79,7 @@ def compile_patch(patch, case: str | None = None, set=None, until: float | None 
             raise UsageError(f"{words['until']} {until}: expected a positive number of problem "
                              "seconds")
         overrides.update(parse_overrides([("until", repr(float(until)))], words))
-    return _compile(patch, case, overrides)
+    return build_model(patch, case, overrides)
 
 
 def check(patch) -> tuple[Patch, list]:
@@ -96,7 +96,7 @@ def check(patch) -> tuple[Patch, list]:
     found = []
     for case in configs:
         try:
-            found += _compile(patch, case).diagnostics
+            found += build_model(patch, case).diagnostics
         except PatchErrors as exc:
             found += exc.diagnostics
     return patch, merge_cases(found, configs) + static.equation_diagnostics(patch)

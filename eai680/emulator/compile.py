@@ -94,7 +94,7 @@ class CompiledModel:
         return out
 
 
-def compile_patch(patch: Patch, case: str | None = None,
+def build_model(patch: Patch, case: str | None = None,
                   overrides: dict | None = None) -> CompiledModel:
     """Compile ``patch`` for ``case`` (None: its default_case); raise PatchErrors."""
     values, diags = resolve(patch, case, overrides)

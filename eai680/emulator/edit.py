@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 from ..blocks.base import Choice, Conn, ExprField, Label, LogicRef, Points
 from ..errors import Diagnostic, PatchErrors, UsageError
-from .compile import compile_patch
+from .compile import build_model
 from ..expr import Expr, ExprError, parse_expr
 from . import settings
 from .files import atomic_write, check_replaceable, remove_stale_temporaries
@@ -301,7 +301,7 @@ def _error_keys(text: str, path: str):
     keys: dict = {}
     for c in configurations(patch):
         try:
-            compile_patch(patch, c)
+            build_model(patch, c)
         except PatchErrors as exc:
             for d in exc.errors:
                 keys.setdefault(key(d), d)

@@ -25,7 +25,7 @@ from ..blocks.base import Conn, ExprField, Label
 from ..errors import PatchErrors, UsageError
 from ..expr import parse_expr
 from .circuit import Circuit
-from .compile import compile_patch
+from .compile import build_model
 from .files import read_bytes
 from .patchfile import Patch
 from .resolve import resolve
@@ -114,7 +114,7 @@ def _pot_values(patch, case, overrides, values) -> dict:
     is the one the compiler refused (the kind's ``setting``)."""
     pots = [d for d in patch.elements if KINDS[d.kind].on_pot_sheet]
     try:
-        model = compile_patch(patch, case, overrides)
+        model = build_model(patch, case, overrides)
         return {d.id: model.elements[d.id].k for d in pots}
     except PatchErrors as exc:
         original = exc
@@ -129,7 +129,7 @@ def _pot_values(patch, case, overrides, values) -> dict:
     stops = dict(overrides or {})
     stops.update({pid: parse_expr("1" if k > 1 else "0") for pid, k in bad.items()})
     try:
-        model = compile_patch(patch, case, stops)
+        model = build_model(patch, case, stops)
     except PatchErrors:
         raise original from None
     out = {d.id: model.elements[d.id].k for d in pots}

@@ -8,7 +8,7 @@ overloaded must change; scales whose outputs stay below LOW_MU are proposed one 
 and kept only if every pot of the case can still be set (0..1). The proposal is checked
 by running the case with the new maxima (nothing may overload) and by comparing the
 labelled traces with the original run in problem units. Written with ``--write``
-through emulator/edit.set_values, the same locked, atomic, comment-keeping edit as
+through the API's set_values, the same locked, atomic, comment-keeping edit as
 ``eai680 set``.
 """
 from __future__ import annotations
@@ -17,9 +17,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..emulator import edit
-from ..emulator.api import compile_patch, load, run
-from ..emulator.resolve import default_case, parse_overrides
+from ..emulator.api import CLI_WORDS, compile_patch, default_case, load, overrides, run, \
+    set_values
 from ..emulator.sheets import pot_sheet, substitute_scales
 from ..errors import PatchErrors
 from .algebra import nice_number
@@ -157,7 +156,7 @@ def _changes(res: Rescale, patch, case, props) -> None:
 
 
 def _overrides(props) -> dict:
-    return parse_overrides([(p.scale, f"{p.new!r}") for p in props])
+    return overrides([(p.scale, f"{p.new!r}") for p in props], words=CLI_WORDS)
 
 
 def _touches(decl, pots, scales) -> bool:
@@ -226,8 +225,8 @@ def _compare(res: Rescale, before, after) -> None:
 
 
 def write(res: Rescale) -> list:
-    """Apply the proposal to the file (edit.set_values), run the case of the written file
+    """Apply the proposal to the file (set_values), run the case of the written file
     again and compare it with the original run; returns the edit's Changes."""
-    changes = edit.set_values(res.path, res.items, res.case)
+    changes = set_values(res.path, res.items, res.case)
     _compare(res, res.before, run(res.path, case=res.case))
     return changes

@@ -3,8 +3,7 @@ from __future__ import annotations
 
 from ..drawing import diagram
 from ..drawing.rundir import read_run_dir
-from ..emulator.api import load
-from ..emulator.resolve import parse_overrides
+from ..emulator.api import CLI_WORDS, load, overrides
 from .common import EXIT_OK, add_case_arguments
 
 
@@ -22,7 +21,7 @@ def add_parsers(sub):
 def cmd_draw(args) -> int:
     patch = load(args.patch)
     run = read_run_dir(args.run) if args.run else None
-    lay, svg = diagram.diagram(patch, args.case, parse_overrides(args.set), run)
+    lay, svg = diagram.diagram(patch, args.case, overrides(args.set, words=CLI_WORDS), run)
     diagram.write(svg, args.out)
     print(f"wrote {args.out} ({len(patch.elements)} elements, {len(lay.routes)} wires)")
     return EXIT_OK
