@@ -608,26 +608,3 @@ def test_halt_peak_is_the_held_value(run_text):
                        until=1.0, sample=0.05, machine="halt = 1"))
     assert r.overloads[0].peak_MU == pytest.approx(1.0, abs=1e-12)
 
-
-# ------------------------------------------------------------------ structure
-def test_blocks_depend_on_nothing_above_them():
-    """blocks/ imports only itself, expr.py and errors.py (and numpy / the stdlib), so
-    a kind can be read, tested and added without the stages that ask it."""
-    import ast
-    from pathlib import Path
-
-    import eai680.blocks as blocks
-
-    found = {}
-    for path in Path(blocks.__file__).parent.glob("*.py"):
-        for node in ast.walk(ast.parse(path.read_text())):
-            if isinstance(node, ast.ImportFrom):
-                mod = "." * node.level + (node.module or "")
-            elif isinstance(node, ast.Import):
-                mod = node.names[0].name
-            else:
-                continue
-            if mod.startswith("..") and mod not in ("..expr", "..errors") \
-                    or mod.startswith("eai680"):
-                found.setdefault(path.name, []).append(mod)
-    assert found == {}

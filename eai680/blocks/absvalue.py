@@ -13,6 +13,7 @@ from .kind import Element
 @dataclass(eq=False)
 class AbsValue(Element):
     keyword, prefix, amplifier = "abs", "A", True
+    icon = "M-10,-14 l10,10 l10,-10"          # a V
     syntax = "A### abs in=SRC [label=[...]]"
     doc = "Absolute value (diode circuit round an amplifier): out = |in|."
     fields = (FieldSpec("in", "src", True), LABEL)

@@ -13,6 +13,7 @@ from .kind import Element
 @dataclass(eq=False)
 class Comparator(Element):
     keyword, prefix, analog_output, logic_output = "cmp", "C", False, True
+    icon = "M-12,-2 h10 v-10 h14"             # a step
     syntax = "C## cmp a=SRC [b=SRC] [hyst=H]"
     doc = ("Comparator: logic true when a + b > 0 (with hysteresis H: goes true above +H/2, "
            "false below -H/2). Drives D/A switches (ctl=) and integrator modes.")

@@ -13,6 +13,7 @@ from .kind import ONE, Element
 @dataclass(eq=False)
 class DeadZone(Element):
     keyword, prefix, amplifier = "dz", "A", True
+    icon = "M-13,-13 l7,5 h12 l7,-5"          # flat about zero
     syntax = "A### dz in=SRC width=D [label=[...]]"
     doc = "Dead zone: out = in - D above D, in + D below -D, 0 between (D in MU)."
     fields = (FieldSpec("in", "src", True), FieldSpec("width", "expr", True), LABEL)

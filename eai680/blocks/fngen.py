@@ -54,6 +54,7 @@ class FnGroup(Group):
 @dataclass(eq=False)
 class FunctionGen(Element):
     keyword, prefix, amplifier = "fn", "F", True
+    icon = "M-13,-3 l6,-3 l6,-5 l6,-2 l7,-4"  # a broken line
     syntax = "F## fn in=SRC points=x0:y0, x1:y1, ... [label=[...]]"
     doc = ("Diode function generator: straight segments between breakpoints (at most 10 "
            "segments), the end segments extended.")

@@ -73,6 +73,7 @@ class DivGroup(_Forms):
 @dataclass(eq=False)
 class HighGain(Summer):
     keyword, prefix, amplifier = "hg", "A", True
+    mark = "HG"
     syntax = "A### hg in=SRC[:GAIN], ... fb=P###|M##[:GAIN] [label=[...]]"
     doc = ("High-gain amplifier: the feedback element fb is driven so that the summing "
            "junction sums to zero. fb=pot: out = -S/k. fb=multiplier of (out, out): square "

@@ -41,6 +41,7 @@ class TrackGroup(Group):
 @dataclass(eq=False)
 class Integrator(Element):
     keyword, prefix, amplifier, is_state = "int", "A", True, True
+    equation, symbol = "sum", "integrator"
     syntax = ("A### int in=SRC[:GAIN], ... [ic=SRC|VALUE] [mode=OP|IC|HOLD] [hold=C##] "
               "[reset=C##] [rate=1|10|...] [max=LEVEL] [min=LEVEL] [label=[...]]")
     doc = ("Inverting integrator in computer time: d(out)/dT = -rate * sum g_i x_i in OP; "

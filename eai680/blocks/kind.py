@@ -16,7 +16,12 @@ stages ask the instance, in this order:
    ``resetting(bits)``, ``ic_output(y)`` and ``check_ic(ctx, x, y)``;
 7. the reports ask ``amplifier`` (overload check, amplifier-sheet row), ``state`` (an
    integrator-input row of the static check and the amplifier sheet) and, for the pot
-   sheet, ``on_pot_sheet`` with the kind's ``setting(decl, values)`` and ``flag(k)``.
+   sheet, ``on_pot_sheet`` with the kind's ``setting(decl, values)`` and ``flag(k)``;
+8. the other stages ask, of the kind alone (class attributes, no compiled element):
+   ``setting_field`` (the field a case, --set and ``eai680 set`` set by the element's
+   id, e.g. a pot's k), ``feedback_element`` (it may sit in an amplifier's fb= path),
+   ``equation`` (the scaled equation ``eai680 rescale`` writes for it) and its drawing
+   (``symbol``, ``mark``, ``icon``, ``icon_dot``: drawing/symbols.py draws them).
 
 A row is a list of (signal index, coefficient): out = sum coeff * signal, signal 0 being
 the +1 MU reference. A surface row is over the extended vector [signals, raw nonlinear
@@ -67,6 +72,19 @@ class Element:
     amplifier: ClassVar[bool] = False      # an amplifier output: checked for overload
     on_pot_sheet: ClassVar[bool] = False   # a row of the pot assignment sheet
     is_state: ClassVar[bool] = False       # holds integrator state (an input row in static)
+    setting_field: ClassVar[str | None] = None  # its setting, set by the element's id (pot: k)
+    feedback_element: ClassVar[bool] = False    # may sit in an amplifier's fb= path
+    #: The scaled equation ``eai680 rescale`` writes for it: "sum" (out = -{inputs}, the
+    #: derivative for a state kind), "product" (out = -{x x y}), or "" (none).
+    equation: ClassVar[str] = ""
+    #: Its symbol on a diagram: "circle" (pot), "triangle" (amplifier), "integrator" (a
+    #: triangle behind the IC box) or "box". A triangle may carry a ``mark`` (text beside
+    #: the number); a box carries its ``icon``, an SVG path whose M points are offsets from
+    #: the box's centre, and ``icon_dot``, the offset of a filled dot, or None.
+    symbol: ClassVar[str] = "box"
+    mark: ClassVar[str] = ""
+    icon: ClassVar[str] = ""
+    icon_dot: ClassVar[tuple | None] = None
 
     id: str
     decl: object                       # the parsed ElementDecl

@@ -26,6 +26,8 @@ class MultiplierGroup(Group):
 @dataclass(eq=False)
 class Multiplier(Element):
     keyword, prefix, amplifier = "mul", "M", True
+    feedback_element, equation = True, "product"
+    icon = "M-6,-13 l12,12 M6,-13 l-12,12"     # a cross
     syntax = "M## mul x=SRC y=SRC [fb=P###] [label=[...]]"
     doc = "Quarter-square multiplier: out = -x*y (MU); a feedback pot divides by its setting."
     fields = (FieldSpec("x", "src", True), FieldSpec("y", "src", True),

@@ -22,6 +22,7 @@ POT_ROUND_LIMIT = 1e6
 @dataclass(eq=False)
 class Pot(Element):
     keyword, prefix, on_pot_sheet = "pot", "P", True
+    setting_field, feedback_element, symbol = "k", True, "circle"
     syntax = "P### pot in=SOURCE k=SETTING [label=[...]]"
     doc = "Grounded coefficient potentiometer: out = k * in, 0 <= k <= 1."
     fields = (FieldSpec("in", "src", True, "the signal across the pot"),

@@ -16,6 +16,7 @@ from .pot import pot_feedback
 @dataclass(eq=False)
 class Summer(Element):
     keyword, prefix, amplifier = "sum", "A", True
+    equation, symbol = "sum", "triangle"
     syntax = "A### sum in=SRC[:GAIN], ... [fb=P###] [max=LEVEL] [min=LEVEL] [label=[...]]"
     doc = ("Inverting summer: out = -(sum g_i x_i); with a feedback pot fb=P, out is divided "
            "by its setting; max=/min= are feedback-limiter levels in MU.")

@@ -10,6 +10,7 @@ from .kind import ONE, Element
 @dataclass(eq=False)
 class Switch(Element):
     keyword, prefix = "switch", "S"
+    icon, icon_dot = "M-14,-6 h7 l12,-6 M7,-6 h7", (-7, -6)   # an open contact
     syntax = "S### switch in=SRC [alt=SRC] ctl=[!]C## [label=[...]]"
     doc = "D/A (electronic) switch: out = in while ctl is true, else alt (default open: 0)."
     fields = (FieldSpec("in", "src", True), FieldSpec("alt", "src", False),

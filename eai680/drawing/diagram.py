@@ -43,7 +43,7 @@ def diagram(patch, case=None, overrides=None, run=None):
 
     def texts_for(decl):
         out = []
-        if decl.kind == "pot":
+        if KINDS[decl.kind].on_pot_sheet:
             out.append((settings.get(decl.id, "?"), "setting"))
         lab = decl.fields.get("label")
         if isinstance(lab, Label):

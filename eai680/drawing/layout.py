@@ -25,6 +25,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass, field
 
+from ..blocks import KINDS
 from ..blocks.base import REFERENCES
 from .symbols import GRID, Shape, shape, text_width
 
@@ -155,7 +156,7 @@ def _feedback_satellites(patch, wires) -> dict:
         if w.port != "fb" or w.src in REFERENCES:
             continue
         src = patch.element(w.src)
-        if src is None or src.kind not in ("pot", "mul"):
+        if src is None or not KINDS[src.kind].feedback_element:
             continue
         ins = into.get(w.src, [])
         if ins and all(i.src == w.dst for i in ins) and w.src not in sats.values():

@@ -8,7 +8,8 @@ from __future__ import annotations
 
 from html import escape
 
-from .symbols import FONT, GRID, TRIANGLE_KINDS, draw
+from ..blocks import KINDS
+from .symbols import FONT, GRID, TRIANGLES, draw
 
 INK, LOGIC_INK, GROUP_FILL = "#1d2b3a", "#6b4c9a", "#f4f7fb"
 
@@ -88,11 +89,12 @@ def _node(node, marked, gains) -> str:
     cls = f"element kind-{d.kind}" + (" overloaded" if marked else "")
     tip = f"{d.id} {d.kind}" + (f": {d.comment}" if d.comment else "")
     out = [f'<g class="{cls}" id="{d.id}"><title>{escape(tip)}</title>', draw(d, x, y, s, marked)]
-    if d.kind in TRIANGLE_KINDS:
+    symbol = KINDS[d.kind].symbol
+    if symbol in TRIANGLES:
         for (port, i), (dx, dy, _) in s.ports.items():
             if port == "in":
                 g = gains.get((d.id, port, i), 1.0)
-                gx = x + dx + (GRID + 2 if d.kind == "int" else 2)
+                gx = x + dx + (GRID + 2 if symbol == "integrator" else 2)
                 out.append(f'<text x="{gx}" y="{y + dy + 2.5}" font-size="7" '
                            f'fill="#555">{g:g}</text>')
     ic = d.fields.get("ic")

@@ -1,5 +1,8 @@
 """The analog programmer's symbols: each kind's outline, its ports, and its SVG.
 
+Which symbol a kind has is the kind's own answer (its ``symbol``, ``mark``, ``icon``
+and ``icon_dot``, blocks/kind.py); how each symbol is drawn is decided here.
+
 Sizes and port offsets are multiples of the routing grid ``GRID`` so that every port
 lies on a grid point and every wire can leave or enter it straight. Inputs are on the
 left (on the right of a mirrored feedback element), the output on the right, IC and
@@ -20,7 +23,8 @@ FONT = "DejaVu Sans Mono, Menlo, Consolas, monospace"
 CHAR_W = 0.61          # advance of a monospace character, in font sizes
 TOP_PORTS = ("ic", "fb")
 BOTTOM_PORTS = ("ctl", "hold", "reset")
-TRIANGLE_KINDS = ("sum", "int", "hg")
+TRIANGLES = ("triangle", "integrator")    # the symbols drawn as an amplifier's triangle
+NUMBERED_PREFIXES = ("A", "P")            # amplifiers and pots are known by their number
 
 
 def text_width(text: str, size: float) -> float:
@@ -51,21 +55,21 @@ def _round_up(v, step):
 def shape(decl, ports, mirrored: bool = False) -> Shape:
     """The outline of one element with its connected input ``ports`` [(port, index)]
     (from the patch's wire list); mirrored: a feedback element, drawn right to left."""
-    kind = decl.kind
+    kind = KINDS[decl.kind]
     left = [p for p in ports if p[0] not in TOP_PORTS + BOTTOM_PORTS]
     top = [p for p in ports if p[0] in TOP_PORTS]
     bottom = [p for p in ports if p[0] in BOTTOM_PORTS]
     limiter = "max" in decl.fields or "min" in decl.fields      # a feedback limiter
     n = len(left)
-    if kind == "pot":
+    if kind.symbol == "circle":
         w, h = 30, 4 * GRID
     else:
-        w = 60 if kind == "int" else 50
+        w = 60 if kind.symbol == "integrator" else 50
         h = max(4 * GRID, _round_up(GRID * (n + 2), 2 * GRID))
-    head = 2 * GRID if limiter or (kind == "int" and "ic" in decl.fields) else 0
+    head = _head(decl, limiter)
     body_top, body_h = head, h
     h += head
-    s = Shape(kind, w, h, mirrored=mirrored, limiter=limiter)
+    s = Shape(decl.kind, w, h, mirrored=mirrored, limiter=limiter)
     centre = body_top + body_h // 2          # a grid point: body_h is a multiple of 2 GRID
     for i, p in enumerate(left):
         # symmetric about the output; with an even count the centre point stays free
@@ -75,8 +79,8 @@ def shape(decl, ports, mirrored: bool = False) -> Shape:
         dx = GRID if p[0] == "fb" else 2 * GRID
         s.ports[p] = (dx, 0, "N")
     for i, p in enumerate(bottom):
-        s.ports[p] = (GRID * (2 + i) if kind != "int" else GRID * (1 + i), h, "S")
-    if KINDS[kind].analog_output or kind == "cmp":
+        s.ports[p] = (GRID * (1 + i if kind.symbol == "integrator" else 2 + i), h, "S")
+    if kind.analog_output or kind.logic_output:
         s.out = (w, centre, "E")
     if mirrored:
         s.ports = {k: (w - dx, dy, {"W": "E", "E": "W"}.get(side, side))
@@ -84,6 +88,11 @@ def shape(decl, ports, mirrored: bool = False) -> Shape:
         if s.out is not None:
             s.out = (0, s.out[1], "W")
     return s
+
+
+def _head(decl, limiter: bool) -> int:
+    """The room above the body: for the limiter's mark, or for the IC value's stub."""
+    return 2 * GRID if limiter or "ic" in decl.fields else 0
 
 
 def _t(x, y, text, size=10, anchor="middle", cls="", fill="#111"):
@@ -94,7 +103,7 @@ def _t(x, y, text, size=10, anchor="middle", cls="", fill="#111"):
 
 def number(decl) -> str:
     """What is written inside the symbol: the number, without the prefix the shape shows."""
-    if decl.kind in TRIANGLE_KINDS + ("pot", "abs", "dz"):
+    if KINDS[decl.kind].prefix in NUMBERED_PREFIXES:
         return decl.id[1:]
     return decl.id
 
@@ -106,16 +115,16 @@ def draw(decl, x, y, s: Shape, marked: bool = False) -> str:
     st = f'stroke="{stroke}" stroke-width="1.4" fill="{fill}"'
     w, h = s.w, s.h
     out = []
-    kind = decl.kind
-    body_top = y + (2 * GRID if s.limiter or (kind == "int" and "ic" in decl.fields) else 0)
+    kind = KINDS[decl.kind]
+    body_top = y + _head(decl, s.limiter)
     bh = y + h - body_top
-    if kind == "pot":
+    if kind.symbol == "circle":
         cx, cy = x + w / 2, y + h / 2
         out.append(f'<circle cx="{cx}" cy="{cy}" r="{w / 2 - 1}" {st}/>')
         out.append(_t(cx, cy + 3.5, number(decl), 10))
-    elif kind in TRIANGLE_KINDS:
-        x0 = x + (GRID if kind == "int" else 0)
-        if kind == "int":
+    elif kind.symbol in TRIANGLES:
+        x0 = x + (GRID if kind.symbol == "integrator" else 0)
+        if kind.symbol == "integrator":
             out.append(f'<rect x="{x}" y="{body_top + 4}" width="{GRID}" height="{bh - 8}" {st}/>')
         out.append(f'<polygon points="{x0},{body_top} {x + w},{body_top + bh / 2} '
                    f'{x0},{body_top + bh}" {st}/>')
@@ -125,8 +134,8 @@ def draw(decl, x, y, s: Shape, marked: bool = False) -> str:
                 edge = body_top + (x + dx - x0) / (x + w - x0) * bh / 2
                 out.append(f'<line x1="{x + dx}" y1="{y}" x2="{x + dx}" y2="{edge:.1f}" '
                            f'stroke="{stroke}" stroke-width="1.2"/>')
-        if kind == "hg":
-            out.append(_t(x0 + 13, body_top + bh / 2 + 12, "HG", 6, anchor="start"))
+        if kind.mark:
+            out.append(_t(x0 + 13, body_top + bh / 2 + 12, kind.mark, 6, anchor="start"))
         if s.limiter:
             lo, hi = decl.fields.get("min"), decl.fields.get("max")
             mx = x + w / 2
@@ -148,19 +157,19 @@ def draw(decl, x, y, s: Shape, marked: bool = False) -> str:
 
 
 def _icon(kind, cx, cy, ink) -> str:
-    """The mark that tells a boxed kind at a glance."""
-    line = f'fill="none" stroke="{ink}" stroke-width="1.2"'
-    if kind == "mul":
-        return (f'<path d="M{cx - 6},{cy - 13} l12,12 M{cx + 6},{cy - 13} l-12,12" {line}/>')
-    if kind == "cmp":
-        return f'<path d="M{cx - 12},{cy - 2} h10 v-10 h14" {line}/>'
-    if kind == "switch":
-        return (f'<path d="M{cx - 14},{cy - 6} h7 l12,-6 M{cx + 7},{cy - 6} h7" {line}/>'
-                f'<circle cx="{cx - 7}" cy="{cy - 6}" r="1.8" fill="{ink}"/>')
-    if kind == "abs":
-        return f'<path d="M{cx - 10},{cy - 14} l10,10 l10,-10" {line}/>'
-    if kind == "dz":
-        return f'<path d="M{cx - 13},{cy - 13} l7,5 h12 l7,-5" {line}/>'
-    if kind == "fn":
-        return f'<path d="M{cx - 13},{cy - 3} l6,-3 l6,-5 l6,-2 l7,-4" {line}/>'
-    return ""
+    """A boxed kind's icon (its ``icon`` path, M points moved to the centre cx, cy)."""
+    if not kind.icon:
+        return ""
+    d = " ".join(_moved(step, cx, cy) if step.startswith("M") else step
+                 for step in kind.icon.split())
+    out = f'<path d="{d}" fill="none" stroke="{ink}" stroke-width="1.2"/>'
+    if kind.icon_dot is not None:
+        dx, dy = kind.icon_dot
+        out += f'<circle cx="{cx + dx}" cy="{cy + dy}" r="1.8" fill="{ink}"/>'
+    return out
+
+
+def _moved(step: str, cx, cy) -> str:
+    """An icon's move ``M-6,-13`` made absolute: ``M{cx - 6},{cy - 13}``."""
+    dx, dy = (int(v) for v in step[1:].split(","))
+    return f"M{cx + dx},{cy + dy}"

@@ -22,6 +22,7 @@ import re
 from contextlib import contextmanager
 from dataclasses import dataclass
 
+from ..blocks import KINDS
 from ..blocks.base import Choice, Conn, ExprField, Label, LogicRef, Points
 from ..errors import Diagnostic, PatchErrors, UsageError
 from .compile import build_model
@@ -148,15 +149,22 @@ def _value_span_assignment(lines, a, what):
     return s, e
 
 
-def _value_span_k(lines, d):
+def _setting(d):
+    """(field name, value text) of the setting of element ``d`` (a pot's k=)."""
+    name = KINDS[d.kind].setting_field
+    return name, d.fields[name].expr.text
+
+
+def _value_span_setting(lines, d):
     body, _ = _split_end(lines[d.loc.line - 1])
     i = body.find("#")
     code = body if i < 0 else body[:i]
-    s = d.field_cols["k"] - 1
+    name, text = _setting(d)
+    s = d.field_cols[name] - 1
     m = _FIELD_SPLIT.search(code, s)
     e = m.start() if m else len(code.rstrip())
-    if code[s:e] != d.fields["k"].expr.text:
-        raise UsageError(f"{d.loc.path}:{d.loc.line}: cannot locate the k= value of {d.id}")
+    if code[s:e] != text:
+        raise UsageError(f"{d.loc.path}:{d.loc.line}: cannot locate the {name}= value of {d.id}")
     return s, e
 
 
@@ -232,10 +240,10 @@ def plan_edits(text: str, path: str, items: list, case: str | None = None):
             changes.append(Change(name, "[parameters]", a.loc.line, a.text, value))
         elif kind == POT:
             d = patch.element(name)
-            s, e = _value_span_k(lines, d)
+            s, e = _value_span_setting(lines, d)
             replace[d.loc.line - 1] = (s, e, value)
-            changes.append(Change(name, f"element {name} k", d.loc.line, d.fields["k"].expr.text,
-                                  value))
+            field, text = _setting(d)
+            changes.append(Change(name, f"element {name} {field}", d.loc.line, text, value))
         else:
             a = patch.machine_setting(name)
             if a is not None:
@@ -356,7 +364,7 @@ def _confirm(patch, items, case):
         elif patch.parameter(name) is not None:
             got = patch.parameter(name).text
         elif patch.element(name) is not None:
-            got = patch.element(name).fields["k"].expr.text
+            got = _setting(patch.element(name))[1]
         else:
             got = patch.machine_setting(name).text
         if got != value:
@@ -482,7 +490,7 @@ def semantic_diff(pa: Patch, pb: Patch, ref_a: str = "a", ref_b: str = "b") -> l
             out.append(f"element {eid}: kind {a.kind} -> {b.kind} {at}")
         for f in sorted(set(a.fields) | set(b.fields)):
             va, vb = a.fields.get(f), b.fields.get(f)
-            what = "setting" if a.kind == "pot" and f == "k" else ("connection" if isinstance(
+            what = "setting" if KINDS[a.kind].setting_field == f else ("connection" if isinstance(
                 va if va is not None else vb, (tuple, Conn, LogicRef)) else "field")
             if vb is None:
                 out.append(f"element {eid} {f}: {what} removed (was {_field_text(va)}) {at}")

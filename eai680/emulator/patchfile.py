@@ -169,7 +169,7 @@ class Patch:
             return PARAMETER
         el = self.element(name)
         if el is not None:
-            return POT if el.kind == "pot" else ELEMENT
+            return POT if KINDS[el.kind].setting_field else ELEMENT
         if settings.setting(name) is not None:
             return MACHINE
         return None

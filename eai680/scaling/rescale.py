@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..blocks import KINDS
 from ..emulator.api import CLI_WORDS, compile_patch, default_case, load, overrides, run, \
     set_values
 from ..emulator.sheets import pot_sheet, substitute_scales
@@ -151,7 +152,7 @@ def _changes(res: Rescale, patch, case, props) -> None:
             changed.add(r.id)
     names = {p.scale for p in props}
     for d in patch.elements:
-        if d.kind in ("sum", "int", "mul", "hg") and _touches(d, changed, names):
+        if KINDS[d.kind].equation and _touches(d, changed, names):
             res.lines.append(amplifier_line(patch, d, v1.params))
 
 
@@ -184,30 +185,35 @@ def _label_text(patch, src, params) -> str:
 def _source_text(patch, conn, params) -> str:
     d = patch.element(conn.src)
     gain = "10 " if conn.gain == 10 else ""
-    if d is not None and d.kind == "pot":
-        k = substitute_scales(d.fields["k"].expr.text, params)
+    if d is not None and KINDS[d.kind].setting_field:
+        k = _setting_text(d, params)
         return f"{gain}({k}) {_label_text(patch, d.fields['in'].src, params)}"
     return gain + _label_text(patch, conn.src, params)
+
+
+def _setting_text(d, params) -> str:
+    """The setting of element ``d`` (a pot's k=) as written, its scales replaced."""
+    return substitute_scales(d.fields[KINDS[d.kind].setting_field].expr.text, params)
 
 
 def amplifier_line(patch, decl, params) -> str:
     """The scaled equation an amplifier mechanizes, in the thesis's bracket notation."""
     out = _label_text(patch, decl.id, params)
-    if decl.kind == "mul":
+    if KINDS[decl.kind].equation == "product":
         x, y = (_label_text(patch, decl.fields[k].src, params) for k in ("x", "y"))
         fb = decl.fields.get("fb")
         tail = ""
         if fb is not None:
-            tail = f" / ({substitute_scales(patch.element(fb.src).fields['k'].expr.text, params)})"
+            tail = f" / ({_setting_text(patch.element(fb.src), params)})"
         return f"{decl.id}: {out} = -{{ {x} x {y} }}{tail}"
     ins = decl.fields.get("in") or ()
     body = " + ".join(_source_text(patch, c, params) for c in ins) or "0"
-    lhs = f"d{out}/dT" if decl.kind == "int" else out
+    lhs = f"d{out}/dT" if KINDS[decl.kind].is_state else out
     fb = decl.fields.get("fb")
     tail = ""
-    if fb is not None and patch.element(fb.src) is not None \
-            and patch.element(fb.src).kind == "pot":
-        tail = f" / ({substitute_scales(patch.element(fb.src).fields['k'].expr.text, params)})"
+    fbel = patch.element(fb.src) if fb is not None else None
+    if fbel is not None and KINDS[fbel.kind].setting_field:
+        tail = f" / ({_setting_text(fbel, params)})"
     return f"{decl.id}: {lhs} = -{{ {body} }}{tail}"
 
 
