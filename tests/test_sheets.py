@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import csv
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -259,6 +260,22 @@ def test_amplifier_sheet(patches_dir, cli):
     assert rc == 0 and out.startswith(",".join(sheets.AMP_COLUMNS))
     rc, out, _ = cli("pots", patches_dir / "copying_system.patch", "--amplifiers", "--no-run")
     assert rc == 0 and "not run" in out
+
+
+def test_amplifier_inputs_are_the_patch_wires(write_patch, monkeypatch):
+    """The "inputs" column reads the one wire list (Patch.wires()), in the order of the
+    patch line, with IC and limiter values where they stand and no logic wires."""
+    path = write_patch("[machine]\nuntil = 1\n[elements]\n"
+                       "C01 cmp a=A001 b=-1\n"
+                       "A001 int ic=0.5 hold=C01 in=+1:10, -1 max=0.8 label=[x/1]\n"
+                       "P001 pot in=A002 k=0.5\nA002 sum fb=P001 in=A001 label=[y/1]\n")
+    model = build_model(eai680.load(path))
+    rows = {a.id: a.inputs for a in sheets.amplifier_sheet(model)}
+    assert rows == {"A001": "ic=0.5, +1:10, -1, max=0.8", "A002": "fb=P001, A001"}
+    wires = model.patch.wires
+    monkeypatch.setattr(type(model.patch), "wires", lambda p: [
+        w if w.src != "-1" else replace(w, gain=10.0) for w in wires()])
+    assert sheets.amplifier_sheet(model)[0].inputs == "ic=0.5, +1:10, -1:10, max=0.8"
 
 
 def test_fig_a3_1_overlap_pots_read_five_hundredths():

@@ -21,7 +21,7 @@ import re
 from dataclasses import dataclass, field
 
 from ..blocks import KINDS
-from ..blocks.base import Conn, ExprField, Label
+from ..blocks.base import ExprField, Label
 from ..errors import PatchErrors, UsageError
 from ..expr import parse_expr
 from .circuit import Circuit
@@ -169,14 +169,26 @@ def pot_sheet(patch: Patch, case: str | None = None, overrides: dict | None = No
     return rows, values
 
 
-def _inputs_text(decl) -> str:
-    """The wires into an amplifier as written: ``P021:10, P022, fb=P012``."""
+def _inputs_text(decl, wires) -> str:
+    """The wires into an amplifier as written: ``P021:10, P022, fb=P012``.
+
+    ``wires`` are its analog wires from the patch's one wire list (Patch.wires()), given
+    port by port in the order of the patch line, with its IC and limiter values (``ic=0.5``,
+    ``max=0.8``) where they stand; a list port shows each gain other than 1, a one-wire
+    port its source alone (``in``) or ``port=source``.
+    """
+    into: dict = {}
+    for w in wires:
+        into.setdefault(w.port, []).append(w)
     parts = []
     for port, v in decl.fields.items():
-        if isinstance(v, tuple) and v and isinstance(v[0], Conn):
-            parts.append(", ".join(c.src + ("" if c.gain == 1 else f":{c.gain:g}") for c in v))
-        elif isinstance(v, Conn):
-            parts.append(v.src if port == "in" else f"{port}={v.src}")
+        if port in into:
+            if isinstance(v, tuple):
+                parts.append(", ".join(w.src + ("" if w.gain == 1 else f":{w.gain:g}")
+                                       for w in into[port]))
+            else:
+                src = into[port][0].src
+                parts.append(src if port == "in" else f"{port}={src}")
         elif isinstance(v, ExprField) and port != "rate":
             parts.append(f"{port}={v.expr.text}")
     return ", ".join(parts)
@@ -190,6 +202,10 @@ def amplifier_sheet(model, peaks: dict | None = None):
     rawdot = model.D @ y
     thr = model.values.machine["overload"]
     params = model.values.params
+    into: dict = {}
+    for w in model.patch.wires():
+        if not w.logic:
+            into.setdefault(w.dst, []).append(w)
     rows = []
     for el in model.elements.values():
         if not el.kind.amplifier:
@@ -209,7 +225,7 @@ def amplifier_sheet(model, peaks: dict | None = None):
         if "inferred" in d.comment.lower():
             flags.append("inferred")
         rows.append(AmpRow(el.id, d.kind, out, substitute_scales(out, params),
-                           _inputs_text(d), peak, float(y[el.sig]), static_in, flags))
+                           _inputs_text(d, into.get(el.id, [])), peak, float(y[el.sig]), static_in, flags))
     return rows
 
 
