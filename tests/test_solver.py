@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 import eai680
+from eai680.emulator import dopri
 from eai680.emulator.circuit import Circuit
-from eai680.emulator.solver import _B, _C, _E, _P, _dense
 
 OSC = """
 [machine]
@@ -33,10 +33,10 @@ def _write(tmp_path, text, name="p.patch"):
 
 def test_tableau_consistency():
     """Dormand-Prince: weights sum to 1, error weights sum to 0, dense output ends at b."""
-    assert _B.sum() == pytest.approx(1.0, abs=1e-15)
-    assert _E.sum() == pytest.approx(0.0, abs=1e-15)
-    assert np.allclose(_P.sum(axis=1), _B, atol=1e-12)  # theta = 1 reproduces x1
-    assert _C[-1] == 1.0
+    assert dopri.B.sum() == pytest.approx(1.0, abs=1e-15)
+    assert dopri.E.sum() == pytest.approx(0.0, abs=1e-15)
+    assert np.allclose(dopri.P.sum(axis=1), dopri.B, atol=1e-12)  # theta = 1 reproduces x1
+    assert dopri.C[-1] == 1.0
 
 
 def test_oscillator_error_follows_tolerance(tmp_path):
@@ -68,8 +68,8 @@ def test_dense_output_between_steps(tmp_path):
 def test_dense_interpolant_endpoints():
     x0 = np.array([1.0, 2.0])
     K = np.random.default_rng(0).normal(size=(7, 2))
-    assert np.allclose(_dense(x0, 0.1, K, 0.0), x0)
-    assert np.allclose(_dense(x0, 0.1, K, 1.0), x0 + 0.1 * (_B @ K))
+    assert np.allclose(dopri.dense(x0, 0.1, K, 0.0), x0)
+    assert np.allclose(dopri.dense(x0, 0.1, K, 1.0), x0 + 0.1 * (dopri.B @ K))
 
 
 def test_ramp_stop_is_located_exactly():

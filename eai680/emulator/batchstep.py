@@ -27,11 +27,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import RunFault
-from .dopri import _A, _B, _E, _P, GROW_MAX, ORDER_EXP, SAFETY, SHRINK_MIN
+from . import dopri
+from .dopri import GROW_MAX, ORDER_EXP, SAFETY, SHRINK_MIN
 from .solver import (EVENT_XTOL, GOLDEN, MAX_EVENT_CASCADE, MAX_STEP_SAMPLES,
                      PEAK_ITERATIONS, Overload, RunResult)
 
-_AM = [np.array(a) for a in _A]
+_AM = [np.array(a) for a in dopri.A]
 LOCATE_ITERATIONS = 200   # as the single run's regula falsi
 
 
@@ -60,7 +61,7 @@ class VariantRun:
 def _dense(x0, h, K, theta):
     """Rows of the 4th-order dense output: x0 (b, n), h (b,), K (7, b, n), theta (b,)."""
     th = np.stack([theta, theta ** 2, theta ** 3, theta ** 4], axis=-1)   # (b, 4)
-    w = th @ _P.T                                                            # (b, 7)
+    w = th @ dopri.P.T                                                      # (b, 7)
     return x0 + h[:, None] * np.einsum("sb,sbn->bn", w.T, K)
 
 
@@ -242,13 +243,13 @@ class BatchStepper:
         K[0] = self.f0[r]
         for i in range(1, 6):
             K[i] = bc.deriv(x + hb * (_AM[i] @ K2[:i]).reshape(x.shape), P)[0]
-        x1 = x + hb * (_B[:6] @ K2[:6]).reshape(x.shape)
+        x1 = x + hb * (dopri.B[:6] @ K2[:6]).reshape(x.shape)
         f1, y1, aux1, rd1 = bc.deriv(x1, P)
         K[6] = f1
         self.nfev[r] += 6
         if n:
             scale = self.atol[r, None] + self.rtol[r, None] * np.maximum(np.abs(x), np.abs(x1))
-            err = np.sqrt(np.mean((hb * (_E @ K2).reshape(x.shape) / scale) ** 2, axis=1))
+            err = np.sqrt(np.mean((hb * (dopri.E @ K2).reshape(x.shape) / scale) ** 2, axis=1))
         else:
             err = np.zeros(len(r))
         fin = np.isfinite(err)

@@ -6,9 +6,13 @@ from __future__ import annotations
 
 import numpy as np
 
-# Dormand-Prince 5(4) tableau (Dormand & Prince 1980), with its 4th-order dense output.
-_C = np.array([0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0])
-_A = [
+# Dormand-Prince 5(4) tableau (Dormand & Prince 1980), with its 4th-order dense output:
+# C (6,) the times of stages 0..5 as fractions of the step (stage 6, the first of the
+# next step, is at 1); A[i] (i,) the weights of the earlier stages in stage i (A[0] is
+# empty); B (7,) the 5th-order weights (x1 = x + h B.K); E (7,) the error weights (5th
+# minus 4th order); P (7, 4) the dense output's weights of theta, ..., theta^4.
+C = np.array([0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0])
+A = [
     np.zeros(0),
     np.array([1 / 5]),
     np.array([3 / 40, 9 / 40]),
@@ -16,9 +20,9 @@ _A = [
     np.array([19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729]),
     np.array([9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656]),
 ]
-_B = np.array([35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84, 0.0])
-_E = np.array([-71 / 57600, 0.0, 71 / 16695, -71 / 1920, 17253 / 339200, -22 / 525, 1 / 40])
-_P = np.array([
+B = np.array([35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84, 0.0])
+E = np.array([-71 / 57600, 0.0, 71 / 16695, -71 / 1920, 17253 / 339200, -22 / 525, 1 / 40])
+P = np.array([
     [1, -8048581381 / 2820520608, 8663915743 / 2820520608, -12715105075 / 11282082432],
     [0, 0, 0, 0],
     [0, 131558114200 / 32700410799, -68118460800 / 10900136933, 87487479700 / 32700410799],
@@ -27,6 +31,7 @@ _P = np.array([
     [0, -282668133 / 205662961, 2019193451 / 616988883, -1453857185 / 822651844],
     [0, 40617522 / 29380423, -110615467 / 29380423, 69997945 / 29380423],
 ])
+_A, _B, _C, _E, _P = A, B, C, E, P   # the earlier names, which solver.py still imports
 
 # ------------------------------------------------------------- controller tuning
 SAFETY = 0.9           # step-size controller safety factor
@@ -52,13 +57,13 @@ STABILITY_LIMIT = 3.3  # h * |lambda| an explicit DOPRI5 step can take on a real
 def dense(x0, h, K, theta):
     """The 4th-order interpolant at fraction theta of the step (a scalar theta)."""
     th = np.array([theta, theta ** 2, theta ** 3, theta ** 4])
-    return x0 + h * (K.T @ (_P @ th))
+    return x0 + h * (K.T @ (P @ th))
 
 
 def dense_many(x0, h, K, thetas):
     """The interpolant at several fractions at once: shape (len(thetas), n)."""
     th = np.asarray(thetas, dtype=float)[:, None] ** np.arange(1, 5)
-    return x0 + h * (th @ (K.T @ _P).T)
+    return x0 + h * (th @ (K.T @ P).T)
 
 
 def dp_step(deriv, x, f0, h):
@@ -72,9 +77,9 @@ def dp_step(deriv, x, f0, h):
     K[0] = f0
     xi = x
     for i in range(1, 6):
-        xi = x + h * (_A[i] @ K[:i])
+        xi = x + h * (A[i] @ K[:i])
         K[i] = deriv(xi)[0]
-    x1 = x + h * (_B[:6] @ K[:6])
+    x1 = x + h * (B[:6] @ K[:6])
     out1 = deriv(x1)
     K[6] = out1[0]
     return x1, K, out1, xi
@@ -99,7 +104,7 @@ class StepControl:
         """Scaled RMS of the embedded error estimate; <= 1 accepts the step."""
         if not len(x):
             return 0.0
-        e = h * (_E @ K) / (self.atol + self.rtol * np.maximum(np.abs(x), np.abs(x1)))
+        e = h * (E @ K) / (self.atol + self.rtol * np.maximum(np.abs(x), np.abs(x1)))
         return float(np.sqrt((e @ e) / len(e)))
 
     @staticmethod
