@@ -27,8 +27,6 @@ the ratios, which are measured in the same process minutes apart):
 from __future__ import annotations
 
 import argparse
-import csv
-import io
 import math
 import os
 import statistics
@@ -47,6 +45,7 @@ from eai680.emulator import report  # noqa: E402
 from eai680.emulator.api import Run  # noqa: E402
 from eai680.emulator.patchfile import parse_text  # noqa: E402
 from eai680.emulator.solver import simulate  # noqa: E402
+from reference.trace_csv import reference_trace_csv  # noqa: E402  (cell by cell, as before)
 
 PATCH = os.path.join(ROOT, "patches", "copying_system.patch")
 EMULATOR_RTOLS = (1e-4, 1e-6, 1e-8)
@@ -172,23 +171,9 @@ def bench_single(table, repeat, quick):
 
 
 # ------------------------------------------------------------- trace.csv writer
-def cell_by_cell_csv(run) -> str:
-    """trace.csv as it was written before the streaming writer: csv.writer, one
-    f-string per number (the bytes both must give)."""
-    names = ["T", "t"] + run.labels + list(run.model.signals[1:])
-    cols = ([run.T, run.t] + [run.trace(n) for n in run.labels]
-            + [run.result.Y[:, s] for s in range(1, run.model.n_sig)])
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(names)
-    for i in range(len(run.T)):
-        w.writerow([f"{c[i] + 0.0:.10g}" for c in cols])
-    return buf.getvalue()
-
-
 def bench_writer(table, repeat, quick):
     r = eai680.run(PATCH, case="appendix-c", until=0.05 if quick else 2.0)
-    t_old, old = median_time(lambda: cell_by_cell_csv(r), repeat)
+    t_old, old = median_time(lambda: reference_trace_csv(r), repeat)
     t_new, new = median_time(lambda: report.trace_csv(r), repeat)
     what = f"trace.csv of {len(r.T)} rows x {len(old.splitlines()[0].split(','))} columns"
     table.add("trace.csv", f"{what}, cell by cell (before)", t_old)

@@ -15,19 +15,7 @@ from hypothesis.extra.numpy import arrays
 import eai680
 from eai680.emulator import report
 from eai680.emulator.report import TraceWriter, feed, label_unit
-
-
-def reference_trace_csv(run) -> str:
-    """trace.csv as it has always been written, cell by cell: the format's definition."""
-    names = ["T", "t"] + run.labels + list(run.model.signals[1:])
-    cols = ([run.T, run.t] + [run.trace(n) for n in run.labels]
-            + [run.result.Y[:, s] for s in range(1, run.model.n_sig)])
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(names)
-    for i in range(len(run.T)):
-        w.writerow([f"{c[i] + 0.0:.10g}" for c in cols])
-    return buf.getvalue()
+from reference.trace_csv import reference_trace_csv
 
 
 class FakeRun:
