@@ -452,6 +452,30 @@ def test_ctrl_c_at_any_moment_gives_no_traceback(patches_dir, delay):
     assert err == "" and proc.returncode in (0, 130), (proc.returncode, err)
 
 
+@pytest.mark.parametrize("data, reason", [
+    (b"pot,setting\nP001,0.5\x00\n", "{p}: binary data, expected a CSV sheet"),
+    (b"pot,setting\nP001,0.5\xff\n", "{p}:2: not UTF-8 text, expected a CSV sheet")])
+def test_every_users_file_is_read_as_text_by_one_rule(cli, patches_dir, tmp_path, data, reason):
+    """A sheet, a problem file, a run's trace.csv and a patch (BAD_PATCHES) that is binary or
+    not UTF-8 get the same message, naming the line of a bad byte (files.read_text)."""
+    sheet = tmp_path / "s.csv"
+    sheet.write_bytes(data)
+    rc, _, err = cli("pots", patches_dir / "first_order_decay.patch", "--verify", sheet)
+    assert (rc, err) == (2, f"error: {reason.format(p=sheet)}\n")
+    problem = tmp_path / "p.problem"
+    problem.write_bytes(data)
+    rc, _, err = cli("scale", problem)
+    assert (rc, err) == (2, "error: " + reason.format(p=problem).replace(
+        "a CSV sheet", "a text problem file") + "\n")
+    run_dir = tmp_path / "run"
+    assert cli("run", patches_dir / "first_order_decay.patch", "--out", run_dir)[0] == 0
+    (run_dir / "trace.csv").write_bytes(data)
+    rc, _, err = cli("draw", patches_dir / "first_order_decay.patch", "--run", run_dir,
+                     "--out", tmp_path / "d.svg")
+    assert (rc, err) == (2, "error: " + reason.format(p=run_dir / "trace.csv").replace(
+        "a CSV sheet", "a trace.csv written by 'eai680 run'") + "\n")
+
+
 def test_pots_verify_of_a_huge_sheet_says_it_is_too_large(cli, patches_dir, tmp_path):
     """A CSV over 2 MB was called 'not a CSV text file'."""
     sheet = tmp_path / "big.csv"

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..emulator.files import read_bytes
+from ..emulator.files import read_text
 from ..emulator.report import (MACHINE_PREFIX, OVERLOAD_COLUMNS, RUN_COLUMNS, RUN_FILE,
                                TRACE_FIXED, UNITS_COLUMNS, UNITS_FILE)
 from ..errors import UsageError
@@ -52,18 +52,8 @@ class RunDir:
         return {o["element"] for o in self.overloads}
 
 
-def _text(path, what):
-    data = read_bytes(path, MAX_BYTES, what)
-    if b"\x00" in data:
-        raise UsageError(f"{path}: binary data, expected {what}")
-    try:
-        return data.decode("utf-8")
-    except UnicodeDecodeError:
-        raise UsageError(f"{path}: not UTF-8 text, expected {what}") from None
-
-
 def _rows(path, what):
-    reader = csv.reader(io.StringIO(_text(path, what)))
+    reader = csv.reader(io.StringIO(read_text(path, MAX_BYTES, what)))
     try:
         rows = [(reader.line_num, r) for r in reader if r]
     except csv.Error as exc:

@@ -1,4 +1,5 @@
-"""Reading a user's file and writing one atomically: the only two ways files are touched.
+"""Reading a user's file (``read_bytes``, ``read_text``) and writing one atomically: the
+only two ways files are touched.
 
 ``check_replaceable`` and ``remove_stale_temporaries`` are what an in-place edit of a
 user's file (``eai680 set``) adds: the rewrite goes through a temporary file and a
@@ -34,6 +35,22 @@ def read_bytes(path: str, limit: int, what: str) -> bytes:
     if len(data) > limit:
         raise UsageError(f"{path}: larger than {limit} bytes, not {what}")
     return data
+
+
+def read_text(path: str, limit: int, what: str, text: str | None = None,
+              encoding: str = "utf-8") -> str:
+    """A user's text file (read_bytes, then decoded): binary data (a NUL byte) or bytes
+    that are not UTF-8 are a UsageError naming the file (and the line of the bad byte)
+    and ``text``, what was expected (default ``what``)."""
+    data = read_bytes(path, limit, what)
+    text = text or what
+    if b"\x00" in data:
+        raise UsageError(f"{path}: binary data, expected {text}")
+    try:
+        return data.decode(encoding)
+    except UnicodeDecodeError as exc:
+        line = data[:exc.start].count(b"\n") + 1
+        raise UsageError(f"{path}:{line}: not UTF-8 text, expected {text}") from None
 
 
 def check_replaceable(path: str) -> None:

@@ -21,10 +21,10 @@ from dataclasses import dataclass, field
 
 from ..blocks import KINDS
 from ..blocks.base import ID_RE, Conn, FieldParseError, LogicRef, parse_field
-from ..errors import Diagnostic, PatchErrors, UsageError
+from ..errors import Diagnostic, PatchErrors
 from . import settings
 from ..expr import CONSTANTS, Expr, ExprError, parse_expr
-from .files import read_bytes
+from . import files
 
 MAX_PATCH_BYTES = 2_000_000  # far above any hand-written patch; refuse junk early
 NAME_RE = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
@@ -222,14 +222,7 @@ def _strip_comment(raw: str):
 
 def read_text(path: str) -> str:
     """Read a patch file as text; a missing, binary or huge file is a UsageError."""
-    data = read_bytes(path, MAX_PATCH_BYTES, "a patch file")
-    if b"\x00" in data:
-        raise UsageError(f"{path}: binary data, expected a text patch file")
-    try:
-        return data.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        line = data[:exc.start].count(b"\n") + 1
-        raise UsageError(f"{path}:{line}: not UTF-8 text, expected a text patch file") from None
+    return files.read_text(path, MAX_PATCH_BYTES, "a patch file", "a text patch file")
 
 
 def parse_file(path: str) -> Patch:

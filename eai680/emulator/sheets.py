@@ -26,11 +26,12 @@ from ..errors import PatchErrors, UsageError
 from ..expr import parse_expr
 from .circuit import Circuit
 from .compile import build_model
-from .files import read_bytes
+from .files import read_text
 from .patchfile import Patch
 from .resolve import resolve
 
 SETTING_DECIMALS = 4          # the 680's pot dials read 4 decimals (docs/EAI680.md)
+MAX_SHEET_BYTES = 2_000_000   # a prepared pot sheet is a few kilobytes
 VERIFY_TOL = 1e-4             # a sheet setting further than one dial step from the patch is wrong
 _FLOAT_SLACK = 1e-9           # so 0.9232 vs 0.9231 (one step) is not lost to binary rounding
 POT_COLUMNS = ("pot", "stands_for", "scaled", "value", "setting", "gain", "input", "output",
@@ -270,14 +271,7 @@ def read_sheet(path: str) -> list:
     other columns are ignored, as are blank lines and lines starting with '#'. A blank
     setting is kept as None (reported as missing, not as unreadable).
     """
-    data = read_bytes(path, 2_000_000, "a CSV sheet")
-    if len(data) > 2_000_000 or b"\x00" in data:
-        raise UsageError(f"{path}:1: not a CSV text file")
-    try:
-        text = data.decode("utf-8-sig")
-    except UnicodeDecodeError as exc:
-        line = data[:exc.start].count(b"\n") + 1
-        raise UsageError(f"{path}:{line}: not UTF-8 text, expected a CSV sheet") from None
+    text = read_text(path, MAX_SHEET_BYTES, "a CSV sheet", encoding="utf-8-sig")
     reader = csv.reader(io.StringIO(text))
     header, hline = None, 0
     entries = []

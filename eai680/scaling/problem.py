@@ -19,7 +19,7 @@ import re
 from dataclasses import dataclass, field
 
 from ..expr import Expr, ExprError, evaluate_all, parse_expr
-from ..emulator.files import read_bytes
+from ..emulator.files import read_text
 from ..emulator import settings
 from ..emulator.patchfile import CASE_RE, NAME_RE, split_fields
 from ..emulator.sheets import SCALE_PREFIX
@@ -155,14 +155,7 @@ class Problem:
 
 
 def read_problem(path: str) -> Problem:
-    data = read_bytes(path, MAX_PROBLEM_BYTES, "a problem file")
-    if len(data) > MAX_PROBLEM_BYTES or b"\x00" in data:
-        raise UsageError(f"{path}: binary data or too large, expected a text problem file")
-    try:
-        text = data.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        line = data[:exc.start].count(b"\n") + 1
-        raise UsageError(f"{path}:{line}: not UTF-8 text, expected a text problem file") from None
+    text = read_text(path, MAX_PROBLEM_BYTES, "a problem file", "a text problem file")
     return parse_problem(text, path)
 
 
