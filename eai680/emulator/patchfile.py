@@ -415,6 +415,17 @@ def _parse_assignment(body, n, path, comment, err, section):
 _DERIV_RE = re.compile(r"^\s*d\(\s*([A-Za-z_][A-Za-z0-9_]*)\s*\)\s*/\s*dt\s*$")
 
 
+def equation_target(lhs: str):
+    """(name, is a derivative) of an equation's left-hand side ``d(NAME)/dt`` or ``NAME``,
+    or None: the one rule of a patch's [equations] and a problem file's."""
+    m = _DERIV_RE.match(lhs)
+    if m:
+        return m.group(1), True
+    if NAME_RE.match(lhs.strip()):
+        return lhs.strip(), False
+    return None
+
+
 def _parse_equation(body, n, path, comment, err):
     lhs, eq, rhs = body.partition("=")
     col = len(lhs) - len(lhs.lstrip()) + 1
@@ -422,14 +433,11 @@ def _parse_equation(body, n, path, comment, err):
         err(n, col, f"expected 'd(NAME)/dt = expression' or 'NAME = expression', found "
                     f"'{body.strip()}'")
         return None
-    m = _DERIV_RE.match(lhs)
-    if m:
-        target, deriv = m.group(1), True
-    elif NAME_RE.match(lhs.strip()):
-        target, deriv = lhs.strip(), False
-    else:
+    lhs_of = equation_target(lhs)
+    if lhs_of is None:
         err(n, col, f"expected d(NAME)/dt or NAME before '=', found '{lhs.strip()}'")
         return None
+    target, deriv = lhs_of
     vcol = len(body) - len(rhs) + 1
     try:
         expr = parse_expr(rhs)

@@ -21,13 +21,12 @@ from dataclasses import dataclass, field
 from ..expr import Expr, ExprError, evaluate_all, parse_expr
 from ..emulator.files import read_text
 from ..emulator import settings
-from ..emulator.patchfile import CASE_RE, NAME_RE, split_fields
+from ..emulator.patchfile import CASE_RE, NAME_RE, Loc, equation_target, split_fields
 from ..emulator.sheets import SCALE_PREFIX
 from ..errors import Diagnostic, PatchErrors, UsageError
 
 MAX_PROBLEM_BYTES = 1_000_000
 TIME = "t"                      # the problem's independent variable
-_DERIV_RE = re.compile(r"^\s*d\(\s*([A-Za-z_][A-Za-z0-9_]*)\s*\)\s*/\s*dt\s*$")
 SECTIONS = ("machine", "parameters", "variables", "inputs", "equations")
 VAR_FIELDS = ("unit", "max", "scale", "init", "hysteresis", "sign")
 #: input kinds and their fields: (required, optional)
@@ -37,13 +36,6 @@ INPUT_KINDS = {
     "step": (("size",), ()),
     "sawtooth": (("rate", "amplitude"), ()),
 }
-
-
-@dataclass(frozen=True)
-class Loc:
-    path: str
-    line: int
-    col: int = 1
 
 
 @dataclass
@@ -404,14 +396,11 @@ def _parse_equation(prob, body, n, col0, comment, err):
         err(n, col0, f"expected 'd(NAME)/dt = expression' or 'NAME = expression', found "
                      f"'{body.strip()}'")
         return
-    m = _DERIV_RE.match(lhs)
-    if m:
-        target, deriv = m.group(1), True
-    elif NAME_RE.match(lhs.strip()):
-        target, deriv = lhs.strip(), False
-    else:
+    lhs_of = equation_target(lhs)
+    if lhs_of is None:
         err(n, col0, f"expected d(NAME)/dt or NAME before '=', found '{lhs.strip()}'")
         return
+    target, deriv = lhs_of
     v = _value(rhs, len(body) - len(rhs) + 1, err, n)
     if v is not None:
         prob.equations.append(Equation(target, deriv, v, Loc(prob.path, n, col0), comment))
