@@ -78,9 +78,9 @@ class Element:
     #: derivative for a state kind), "product" (out = -{x x y}), or "" (none).
     equation: ClassVar[str] = ""
     #: Its symbol on a diagram: "circle" (pot), "triangle" (amplifier), "integrator" (a
-    #: triangle behind the IC box) or "box". A triangle may carry a ``mark`` (text beside
-    #: the number); a box carries its ``icon``, an SVG path whose M points are offsets from
-    #: the box's centre, and ``icon_dot``, the offset of a filled dot, or None.
+    #: triangle behind the integrator bar) or "box". A triangle may carry a ``mark`` (text
+    #: beside the number); a box carries its ``icon``, an SVG path whose M points are offsets
+    #: from the box's centre, and ``icon_dot``, the offset of a filled dot, or None.
     symbol: ClassVar[str] = "box"
     mark: ClassVar[str] = ""
     icon: ClassVar[str] = ""
