@@ -265,6 +265,31 @@ def test_draw_with_a_run_marks_the_overloaded_amplifier_and_writes_peaks(cli, tm
     assert "overloaded" not in els["P001"].get("class")
 
 
+def test_draw_with_a_run_takes_its_case_and_set_from_the_folder(cli, tmp_path):
+    """run.csv says what the folder ran: with kk = 0.6 and overload = 2, A001 peaks at
+    1.8 MU, not an overload; drawn without --set, the pot shows 0.6000 and no OVER (the
+    patch's own kk = 0.5 and the default 1 MU would show 0.5000 and OVER). Naming another
+    configuration draws that one and says the folder ran something else."""
+    src = tmp_path / "over.patch"
+    src.write_text(OVER.replace("[elements]", "[parameters]\nkk = 0.5\n[elements]")
+                   .replace("k=0.5", "k=kk"))
+    run_dir = tmp_path / "run"
+    assert cli("run", src, "--set", "kk=0.6", "--set", "overload=2", "--out", run_dir)[0] == 0
+    rc, _, err = cli("draw", src, "--run", run_dir, "--out", tmp_path / "d.svg")
+    assert rc == 0 and "note:" not in err, err
+    root = ET.parse(tmp_path / "d.svg").getroot()
+    texts = {t.get("class"): t.text for t in root.iter(SVG + "text") if t.get("class")
+             in ("setting",)}
+    assert texts == {"setting": "0.6000"}
+    els = {g.get("id"): g for g in root.iter(SVG + "g") if "element" in g.get("class", "")}
+    assert "overloaded" not in els["A001"].get("class")
+    peak = [t.text for t in els["A001"].iter(SVG + "text") if t.get("class", "").startswith("peak")]
+    assert peak == ["peak 1.800 MU"]
+    rc, _, err = cli("draw", src, "--run", run_dir, "--set", "kk=0.5", "--out", tmp_path / "e.svg")
+    assert rc == 0
+    assert f"note: {run_dir} was run with case (none) and --set kk=0.6 --set overload=2" in err
+
+
 def test_a_run_of_another_patch_is_refused(cli, tmp_path):
     src = tmp_path / "over.patch"
     src.write_text(OVER)

@@ -108,19 +108,26 @@ def read_run_dir(path: str) -> RunDir:
     return rd
 
 
-def _read_run(rd, rp):
-    """run.csv (name, value, what), where the run wrote one; machine settings must be numbers."""
-    if not os.path.exists(rp):
-        return
-    rows = _rows(rp, "a run.csv written by 'eai680 run'")
+def _table(path, what, columns):
+    """The body rows (line, fields) of a small CSV table the run wrote, or None when the
+    run did not write it: the header must start with ``columns`` and every row have
+    that many fields."""
+    if not os.path.exists(path):
+        return None
+    rows = _rows(path, what)
     (hl, head), body = rows[0], rows[1:]
-    if tuple(head[:3]) != RUN_COLUMNS:
-        raise UsageError(f"{rp}:{hl}: expected the columns {','.join(RUN_COLUMNS)}, "
+    if tuple(head[:len(columns)]) != columns:
+        raise UsageError(f"{path}:{hl}: expected the columns {','.join(columns)}, "
                          f"found {','.join(head)!r}")
     for line, r in body:
-        if len(r) != len(RUN_COLUMNS):
-            raise UsageError(f"{rp}:{line}: expected {len(RUN_COLUMNS)} fields, found {len(r)}")
-        name, value = r[0], r[1]
+        if len(r) < len(columns):
+            raise UsageError(f"{path}:{line}: expected {len(columns)} fields, found {len(r)}")
+    return body
+
+
+def _read_run(rd, rp):
+    """run.csv (name, value, what), where the run wrote one; machine settings must be numbers."""
+    for line, (name, value, *_) in _table(rp, "a run.csv written by 'eai680 run'", RUN_COLUMNS) or ():
         if name.startswith(MACHINE_PREFIX) and not (_is_number(value) and math.isfinite(float(value))):
             raise UsageError(f"{rp}:{line}: {name}: expected a finite number, found {value!r}")
         if name == "set":
@@ -131,18 +138,11 @@ def _read_run(rd, rp):
 
 def _read_units(rd, up):
     """trace.units.csv (column, unit, what), where the run wrote one: units and labels."""
-    if not os.path.exists(up):
+    body = _table(up, "a trace.units.csv written by 'eai680 run'", UNITS_COLUMNS)
+    if body is None:
         return
-    rows = _rows(up, "a trace.units.csv written by 'eai680 run'")
-    (hl, head), body = rows[0], rows[1:]
-    if tuple(head[:3]) != UNITS_COLUMNS:
-        raise UsageError(f"{up}:{hl}: expected the columns {','.join(UNITS_COLUMNS)}, "
-                         f"found {','.join(head)!r}")
     labels = []
-    for line, r in body:
-        if len(r) < 3:
-            raise UsageError(f"{up}:{line}: expected {len(UNITS_COLUMNS)} fields, found {len(r)}")
-        column, unit = r[0], r[1]
+    for line, (column, unit, *_) in body:
         if column not in rd.columns:
             raise UsageError(f"{up}:{line}: column {column!r} is not in trace.csv")
         rd.units[column] = unit
