@@ -37,7 +37,6 @@ class FnGroup(Group):
             BP[i, :len(bp)] = bp
             self.mask[i, :len(bp)] = True
         self.X, self.Y, self.B, self.BP = X, Y, B, BP
-        self.xi = np.array([e.ins[0][0] for e in els], dtype=int)
         self.gi = np.array([e.ins[0][1] for e in els])
         self.rows = np.arange(n)
         self.set_bits(np.zeros(0, dtype=bool))
@@ -47,8 +46,11 @@ class FnGroup(Group):
         r = self.rows
         self.x_s, self.y_s, self.slope = self.X[r, seg], self.Y[r, seg], self.B[r, seg]
 
-    def raw(self, y, take):
-        return self.y_s + self.slope * (self.gi * take(self.xi) - self.x_s)
+    def ports(self):
+        return [[[(e.ins[0][0], 1.0)] for e in self.els]]
+
+    def law(self, x):
+        return self.y_s + self.slope * (self.gi * x - self.x_s)
 
 
 @dataclass(eq=False)

@@ -33,40 +33,37 @@ class _Forms(Group):
 
     def __init__(self, els, n_sig, machine):
         super().__init__(els, n_sig, machine)
-        W = np.zeros((len(els), n_sig))
-        for i, e in enumerate(els):
-            for s, gain in e.ins:
-                W[i, s] += gain
-        self.WT = np.ascontiguousarray(W.T)
         self.c = np.array([e.mul_k / e.fb_gain for e in els])
+
+    def ports(self):
+        return [[list(e.ins) for e in self.els]]
 
 
 class SqrtGroup(_Forms):
     FAULT = "square-root form with input {:.6g} MU (needs >= 0)"
 
-    def raw(self, y, take):
-        return -np.sqrt(np.maximum(self.c * (y @ self.WT), 0.0))
+    def law(self, s):
+        return -np.sqrt(np.maximum(self.c * s, 0.0))
 
     def margins(self, y, sqrt=True):
         if not sqrt:
             return None
-        dom = self.c * (y @ self.WT)
+        dom = self.c * self.inputs(y)[0]
         return dom, -dom - DOMAIN_TOL
 
 
 class DivGroup(_Forms):
     FAULT = "division form with divisor {:.6g} MU (needs < 0)"
 
-    def __init__(self, els, n_sig, machine):
-        super().__init__(els, n_sig, machine)
-        self.vi = np.array([e.divisor for e in els], dtype=int)
+    def ports(self):
+        return super().ports() + [[[(e.divisor, 1.0)] for e in self.els]]
 
-    def raw(self, y, take):
+    def law(self, s, v):
         with np.errstate(divide="ignore", invalid="ignore"):
-            return self.c * (y @ self.WT) / take(self.vi)
+            return self.c * s / v
 
     def margins(self, y, sqrt=True):
-        v = y[..., self.vi]
+        v = self.inputs(y)[1]
         return v, v
 
 

@@ -37,6 +37,12 @@ class TrackGroup(Group):
             src = y[..., self.ic] if batched else y[self.ic]
             y[at] = np.where(on, IC_SIGN * self.sign * src, y[at])
 
+    def latched_rows(self, regime):
+        """While in IC an output is its IC input's row; otherwise it stays the state."""
+        on = regime.ic_active[self.state]
+        return {int(s): [(int(i), IC_SIGN * g)]
+                for s, i, g in zip(self.idx[on], self.ic[on], self.sign[on])}
+
 
 @dataclass(eq=False)
 class Integrator(Element):

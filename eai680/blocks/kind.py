@@ -167,9 +167,14 @@ class Element:
 class Group:
     """Every element of one nonlinear kind in one level, evaluated as one numpy operation.
 
-    ``raw(y, take)`` is the unlimited output of all of them at signals y (``take(idx)``
-    picks signals, with or without a leading batch axis); with the machine's clip on,
-    the output is held at +-clip while the element's hi/lo surface bits say so.
+    A kind's group declares its ``ports()``: the inputs its law reads, each a linear
+    function of the signals (one row per element), and its ``law(*u)``: the unlimited
+    (raw) outputs from the port values u, each (..., n_elements). ``raw(y, take)`` reads
+    the ports from the signals y (a pick where a port is one signal, ``take(idx)``, with
+    or without a leading batch axis; a product with the port matrix otherwise) and
+    applies the law; the circuit's condensed evaluation (circuit.py) reads the ports
+    from its own condensed rows and calls the same law. With the machine's clip on, the
+    output is held at +-clip while the element's hi/lo surface bits say so.
     """
 
     FAULT = ""   # message of a domain fault ("... {:.6g} ..."), for kinds with a domain
@@ -185,12 +190,55 @@ class Group:
         self.clip = machine["clip"]
         self.hi = np.array([e.surf.get("hi", -1) for e in els], dtype=int)
         self.lo = np.array([e.surf.get("lo", -1) for e in els], dtype=int)
+        self._readers = [self._reader(rows, n_sig) for rows in self.ports()]
+
+    @staticmethod
+    def _reader(rows, n_sig):
+        """A port's index array (every row one signal with coefficient 1) or its
+        transposed matrix (n_sig, n_elements)."""
+        if all(len(r) == 1 and r[0][1] == 1.0 for r in rows):
+            return np.array([r[0][0] for r in rows], dtype=int)
+        WT = np.zeros((n_sig, len(rows)))
+        for i, r in enumerate(rows):
+            for s, c in r:
+                WT[s, i] += c
+        return WT
+
+    def ports(self):
+        """Per input port, one row [(signal, coefficient)] per element."""
+        return []
+
+    def law(self, *u):
+        """The raw outputs from the port values (each (..., n_elements))."""
+        raise NotImplementedError
 
     def set_bits(self, bits):
         """Latch regime bits (kinds whose evaluation depends on them)."""
 
+    def latched_rows(self, regime):
+        """{signal: row} of outputs that are linear once the bits are latched (the law is
+        then not needed for them), or None for a nonlinear group. ``regime`` holds the
+        latched ``bits``, ``opmask`` and ``ic_active``."""
+        return None
+
+    def held(self, bits):
+        """(mask, level) of the elements the latched clip bits hold at +-clip, or None."""
+        if self.clip <= 0:
+            return None
+        hi, lo = bits[self.hi], ~bits[self.lo]
+        if not (hi.any() or lo.any()):
+            return None
+        return hi | lo, np.where(hi, self.clip, -self.clip)
+
+    def inputs(self, y, take=None):
+        """The port values at signals y (``take(idx)`` picks signals; default y[..., idx])."""
+        if take is None:
+            def take(i):
+                return y[..., i]
+        return [take(r) if r.dtype.kind == "i" else y @ r for r in self._readers]
+
     def raw(self, y, take):
-        raise NotImplementedError
+        return self.law(*self.inputs(y, take))
 
     def evaluate(self, y, aux, circ, batched):
         """Write the outputs into y and the raw (unclipped) outputs into aux."""

@@ -15,12 +15,13 @@ class MultiplierGroup(Group):
 
     def __init__(self, els, n_sig, machine):
         super().__init__(els, n_sig, machine)
-        self.xi = np.array([e.ins[0][0] for e in els], dtype=int)
-        self.yi = np.array([e.ins[1][0] for e in els], dtype=int)
         self.c = np.array([MULTIPLIER_SIGN * (e.ins[0][1] * e.ins[1][1] / e.fb_k) for e in els])
 
-    def raw(self, y, take):
-        return self.c * take(self.xi) * take(self.yi)
+    def ports(self):
+        return [[[(e.ins[0][0], 1.0)] for e in self.els], [[(e.ins[1][0], 1.0)] for e in self.els]]
+
+    def law(self, x, y):
+        return self.c * x * y
 
 
 @dataclass(eq=False)

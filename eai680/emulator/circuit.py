@@ -10,6 +10,16 @@ condensed entries (``Rows``): its cost grows with the connections, not with the
 square of the signal count. The integrator inputs (D) and the switching surfaces (S)
 are kept as Rows too. Between levels, the nonlinear elements (multipliers, square-root
 and division forms, function generators) are evaluated as one numpy operation per kind.
+A sweep's batch (batch.py) evaluates this way, level by level.
+
+A single run evaluates a latched regime more cheaply (``Regime``): every signal is
+condensed, across the levels, onto the base values b = [+1, the integrator states, the
+raw nonlinear outputs in evaluation order]. An evaluation then computes, per level with
+nonlinear groups, only the inputs those groups read (one product) and their law; the
+derivative is one more product of b. The Dormand-Prince stages need nothing else
+(``dx``); the signals, raw outputs and raw integrator inputs (``deriv``, ``signals``)
+are one further product of b. Regimes recur (a surface flipping back and forth), so
+each is condensed once and kept (REGIME_CACHE).
 
 Arrays use the last axis for signals, so a leading batch axis is possible for the
 state; a sweep's batch (batch.py) also stacks the coefficients per variant.
@@ -19,6 +29,14 @@ from __future__ import annotations
 import numpy as np
 
 from ..blocks.kind import ONE
+
+# A linear map of at most this many (rows x columns) is kept dense and applied as one
+# product: on this machine (numpy 2, one thread) a dense product of a few thousand
+# entries costs about what the sparse path's three calls (gather, multiply, bincount)
+# cost; beyond it the sparse rows win and their cost grows with the connections (the
+# N-oscillator patches reach 1,000 x 1,500).
+DENSE_MAX = 4096
+REGIME_CACHE = 256   # condensed regimes kept per circuit (the oldest is dropped first)
 
 
 class Rows:
@@ -54,6 +72,25 @@ def sum_rows(rows, prod):
     return np.bincount(flat, weights=prod.ravel(), minlength=b * n).reshape(b, n)
 
 
+class Dense:
+    """A small linear map as a dense matrix: out[..., i] = sum_j M[i, j] v[..., j]."""
+
+    def __init__(self, n_rows, n_cols, entries):
+        self.MT = np.zeros((n_cols, n_rows))
+        for r, s, c in entries:
+            self.MT[s, r] += c
+
+    def apply(self, v):
+        return v.dot(self.MT)
+
+
+def linear_map(n_rows, n_cols, entries):
+    """Dense for a small map (DENSE_MAX), else sparse Rows."""
+    if n_rows * n_cols <= DENSE_MAX:
+        return Dense(n_rows, n_cols, entries)
+    return Rows(n_rows, entries)
+
+
 def condense(lin, bits):
     """(row, source, coefficient) entries of one level's linear elements (in evaluation
     order) under latched ``bits``: each row over signals outside the level."""
@@ -72,6 +109,85 @@ def condense(lin, bits):
     return entries
 
 
+def _over(row, sub):
+    """A row over signals, as {base index: coefficient} (sub: signal -> its base row)."""
+    acc = {}
+    for s, c in row:
+        for j, cj in sub[s].items():
+            acc[j] = acc.get(j, 0.0) + c * cj
+    return acc
+
+
+def _entries(rows):
+    return [(i, j, c) for i, row in enumerate(rows) for j, c in row.items()]
+
+
+class Regime:
+    """One latched regime condensed onto the base values (see the module docstring).
+
+    ``lin`` are the per-level condensed Rows (what the batch and the level-by-level
+    evaluation use); ``steps`` per level with nonlinear groups: (the map from the base
+    values known so far to the groups' port values, that count, [(law, port slices,
+    output slice)]); ``F`` every signal, ``D`` the raw integrator inputs and ``Dop`` the
+    derivative (D with the non-integrating rows zero) over the base; ``nl_sig`` /
+    ``nl_pos`` the signals and base positions of the raw nonlinear outputs. A clip bit
+    that holds a nonlinear output makes the output a constant for its readers; its raw
+    value still fills its base position (aux).
+    """
+
+    def __init__(self, circ, bits):
+        self.bits = bits
+        self.opmask = np.array([el.operating(bits) for el in circ.m.integrators], dtype=float)
+        self.ic_active = circ.resetting(bits)
+        self.lin = [Rows(len(lin), condense(lin, bits)) if lin else None
+                    for lin, _, _ in circ.groups]
+        sub = {ONE: {0: 1.0}}
+        for i, s in enumerate(circ.int_sig.tolist()):
+            sub[s] = {1 + i: 1.0}
+        nb = 1 + len(circ.int_sig)
+        self.steps, nl_sig = [], []
+        for (lin, _, groups), rows in zip(circ.groups, self.lin):
+            if rows is not None:
+                acc = [[] for _ in lin]
+                for r, s, c in zip(rows.row.tolist(), rows.src.tolist(), rows.coef.tolist()):
+                    acc[r].append((s, c))
+                for el, row in zip(lin, acc):
+                    sub[el.sig] = _over(row, sub)
+            ports, calls = [], []
+            for g in groups:
+                fixed = g.latched_rows(self)
+                if fixed is not None:
+                    for s, row in fixed.items():
+                        sub[s] = _over(row, sub)
+                    continue
+                n, parts = len(g.els), []
+                for port in g.ports():
+                    parts.append(slice(len(ports), len(ports) + n))
+                    ports += [_over(row, sub) for row in port]
+                calls.append((g.law, parts, slice(nb, nb + n)))
+                held = g.held(bits)
+                for i, s in enumerate(g.idx.tolist()):
+                    hold = held is not None and held[0][i]
+                    sub[s] = {0: float(held[1][i])} if hold else {nb + i: 1.0}
+                nl_sig += g.idx.tolist()
+                nb += n
+            if calls:
+                known = calls[0][2].start
+                self.steps.append((linear_map(len(ports), known, _entries(ports)), known, calls))
+        self.n_base = nb
+        self.nl_sig = np.array(nl_sig, dtype=int)
+        self.nl_pos = np.arange(1 + len(circ.int_sig), nb)
+        n_sig = circ.n_sig
+        self.F = Rows(n_sig, _entries([sub[s] for s in range(n_sig)]))
+        d_rows = [[] for _ in circ.int_sig]
+        for r, s, c in zip(circ.D.row.tolist(), circ.D.src.tolist(), circ.D.coef.tolist()):
+            d_rows[r].append((s, c))
+        d = [_over(row, sub) for row in d_rows]
+        self.D = linear_map(len(d), nb, _entries(d))
+        self.Dop = linear_map(len(d), nb, _entries(
+            [row if on else {} for row, on in zip(d, self.opmask)]))
+
+
 class Circuit:
     """The evaluation of one compiled model (see compile.CompiledModel for its arrays)."""
 
@@ -80,6 +196,7 @@ class Circuit:
         n = model.n_sig
         self.n_sig = n
         self.int_sig = np.array([el.sig for el in model.integrators], dtype=int)
+        self.n_int = len(self.int_sig)
         self.D = Rows(len(model.integrators), [(el.state, s, c) for el in model.integrators
                                                for s, c in el.d_row()])
         ns = len(model.surfaces)
@@ -95,63 +212,79 @@ class Circuit:
         self.ic_active = np.zeros(len(model.integrators), dtype=bool)
         self.bits = None
         self.lin = None
+        self.reg = None
+        self._regimes = {}
 
     # ---------------------------------------------------------------- regimes
     def set_bits(self, bits):
-        """Latch regime bits: condense the per-level linear maps from every linear
-        element's row, let the groups latch theirs, and ask each integrator whether it
-        integrates (opmask) and whether it is in IC (ic_active)."""
+        """Latch regime bits: let the groups latch theirs, ask each integrator whether
+        it integrates (opmask) and whether it is in IC (ic_active), and condense the
+        linear maps (Regime; kept per bits, regimes recur)."""
         bits = np.asarray(bits, dtype=bool)
         if self.bits is not None and np.array_equal(bits, self.bits):
             return
         self.bits = bits.copy()
-        self.lin = [Rows(len(lin), condense(lin, bits)) if lin else None
-                    for lin, _, _ in self.groups]
         for g in self.all_groups:
             g.set_bits(bits)
-        self.opmask = np.array([el.operating(bits) for el in self.m.integrators], dtype=float)
-        self.ic_active = self.resetting()
+        key = bits.tobytes()
+        reg = self._regimes.get(key)
+        if reg is None:
+            if len(self._regimes) >= REGIME_CACHE:
+                del self._regimes[next(iter(self._regimes))]
+            reg = self._regimes[key] = Regime(self, self.bits)
+        self.reg, self.lin = reg, reg.lin
+        self.opmask, self.ic_active = reg.opmask, reg.ic_active
+        self.off = np.where(self.bits, self.off1, self.off0)
 
-    def resetting(self):
-        """Integrators held in IC by logic or by their static mode (bool array)."""
-        return np.array([el.resetting(self.bits) for el in self.m.integrators], dtype=bool)
+    def resetting(self, bits=None):
+        """Integrators held in IC by logic or by their static mode (bool array), under
+        ``bits`` (default: the latched ones)."""
+        bits = self.bits if bits is None else bits
+        return np.array([el.resetting(bits) for el in self.m.integrators], dtype=bool)
 
     # ------------------------------------------------------------- evaluation
+    def base(self, x):
+        """The base values b (..., n_base) at integrator state x (..., n_integrators)."""
+        reg = self.reg
+        b = np.empty(x.shape[:-1] + (reg.n_base,))
+        b[..., 0] = 1.0
+        b[..., 1:self.n_int + 1] = x
+        for ports, known, calls in reg.steps:
+            u = ports.apply(b[..., :known])
+            for law, parts, out in calls:
+                b[..., out] = law(*[u[..., p] for p in parts])
+        return b
+
+    def dx(self, x):
+        """The integrator derivatives alone at state x (a float array, batch axes allowed):
+        what a Dormand-Prince stage needs, the cheapest evaluation."""
+        return self.reg.Dop.apply(self.base(x))
+
+    def _outputs(self, b):
+        reg = self.reg
+        aux = np.zeros(b.shape[:-1] + (self.n_sig,))
+        aux[..., reg.nl_sig] = b[..., reg.nl_pos]
+        return reg.F.apply(b), aux
+
     def signals(self, x):
         """All element outputs y and raw nonlinear outputs aux at integrator state x.
 
         x may carry leading batch axes (..., n_integrators); y is then (..., n_signals).
-        Matrices are kept transposed (y @ M.T) so one code path serves both shapes.
         """
-        x = np.asarray(x, dtype=float)
-        batched = x.ndim > 1
-        shape = x.shape[:-1] + (self.n_sig,)
-        y = np.zeros(shape)
-        aux = np.zeros(shape)
-        if batched:
-            y[..., ONE] = 1.0
-            y[..., self.int_sig] = x
-        else:
-            y[ONE] = 1.0
-            y[self.int_sig] = x
-        for (lin, lin_idx, groups), rows in zip(self.groups, self.lin):
-            if rows is not None:
-                y[(Ellipsis, lin_idx) if batched else lin_idx] = rows.apply(y)
-            for g in groups:
-                g.evaluate(y, aux, self, batched)
-        return y, aux
+        return self._outputs(self.base(np.asarray(x, dtype=float)))
 
     def deriv(self, x):
         """(integrator derivatives, signals, raw nonlinear outputs, raw integrator inputs)."""
-        y, aux = self.signals(x)
-        rd = self.D.apply(y)
+        b = self.base(np.asarray(x, dtype=float))
+        y, aux = self._outputs(b)
+        rd = self.reg.D.apply(b)
         return rd * self.opmask, y, aux, rd
 
     def surface_values(self, y, aux, rd):
         if not len(self.off0):
             return np.zeros(y.shape[:-1] + (0,))
         ext = np.concatenate((y, aux, rd), axis=-1)
-        return self.S.apply(ext) + np.where(self.bits, self.off1, self.off0)
+        return self.S.apply(ext) + self.off
 
     def consistent_bits(self, x, bits=None, max_iter=20):
         """Bits that agree with the surfaces at state x (the start of a run, or static test).

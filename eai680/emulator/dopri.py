@@ -66,19 +66,24 @@ def dense_many(x0, h, K, thetas):
     return x0 + h * (th @ (K.T @ P).T)
 
 
-def dp_step(deriv, x, f0, h):
+def dp_step(deriv, x, f0, h, dx=None):
     """One Dormand-Prince step of size h from state x with f0 = deriv(x)[0].
 
     Returns (x1, K, out1, x6): the 5th-order state, the seven stages (K[6] is the
     derivative at x1, the next step's f0), deriv(x1) in full, and the input of the
-    sixth stage (for the stiffness test). Pure: it changes nothing but calls deriv.
+    sixth stage (for the stiffness test). ``dx(x)``, if given, is the derivative alone
+    (deriv(x)[0], cheaper): the five inner stages need nothing else. Pure: it changes
+    nothing but calls deriv and dx.
     """
+    if dx is None:
+        def dx(xi):
+            return deriv(xi)[0]
     K = np.empty((7, len(x)))
     K[0] = f0
     xi = x
     for i in range(1, 6):
         xi = x + h * (A[i] @ K[:i])
-        K[i] = deriv(xi)[0]
+        K[i] = dx(xi)
     x1 = x + h * (B[:6] @ K[:6])
     out1 = deriv(x1)
     K[6] = out1[0]

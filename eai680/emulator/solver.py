@@ -762,7 +762,8 @@ class _Stepper:
         while self.T < T_end * (1 - END_RTOL) and self.halted is None:
             self._budget()
             h = min(h, self.max_step, T_end - self.T)
-            x1, K, out1, x6 = dp_step(self.rhs, self.x, self.f0, h)
+            x1, K, out1, x6 = dp_step(self.rhs, self.x, self.f0, h,
+                                      self.circ.dx if self.sliding is None else None)
             self.nfev += 6
             err = self.ctl.error(self.x, x1, K, h)
             if not err <= 1.0:
