@@ -233,8 +233,7 @@ class Group:
     def inputs(self, y, take=None):
         """The port values at signals y (``take(idx)`` picks signals; default y[..., idx])."""
         if take is None:
-            def take(i):
-                return y[..., i]
+            return [y[..., r] if r.dtype.kind == "i" else y @ r for r in self._readers]
         return [take(r) if r.dtype.kind == "i" else y @ r for r in self._readers]
 
     def raw(self, y, take):

@@ -26,6 +26,8 @@ state; a sweep's batch (batch.py) also stacks the coefficients per variant.
 """
 from __future__ import annotations
 
+from operator import itemgetter
+
 import numpy as np
 
 from ..blocks.kind import ONE
@@ -56,6 +58,8 @@ class Rows:
 
     def apply(self, v, coef=None):
         """The map applied to v (..., n_src); ``coef`` overrides the coefficients."""
+        if v.ndim == 1 and coef is None:
+            return np.bincount(self.row, self.coef * v[self.src], self.n_rows)
         return sum_rows(self, (self.coef if coef is None else coef) * v[..., self.src])
 
 
@@ -73,15 +77,25 @@ def sum_rows(rows, prod):
 
 
 class Dense:
-    """A small linear map as a dense matrix: out[..., i] = sum_j M[i, j] v[..., j]."""
+    """A small linear map as a dense matrix: out[..., i] = sum_j M[i, j] v[..., j].
+
+    A batch of vectors is applied one vector at a time, with the very product a single
+    vector gets, so a state evaluates alike alone and in a batch (a matrix-matrix
+    product may sum in another order)."""
 
     def __init__(self, n_rows, n_cols, entries):
-        self.MT = np.zeros((n_cols, n_rows))
+        self.M = np.zeros((n_rows, n_cols))
         for r, s, c in entries:
-            self.MT[s, r] += c
+            self.M[r, s] += c
 
     def apply(self, v):
-        return v.dot(self.MT)
+        M = self.M
+        if v.ndim == 1:
+            return M.dot(v)
+        out = np.empty(v.shape[:-1] + (M.shape[0],))
+        for o, w in zip(out.reshape(-1, M.shape[0]), v.reshape(-1, M.shape[1])):
+            np.dot(M, w, out=o)
+        return out
 
 
 def linear_map(n_rows, n_cols, entries):
@@ -125,34 +139,31 @@ def _entries(rows):
 class Regime:
     """One latched regime condensed onto the base values (see the module docstring).
 
-    ``lin`` are the per-level condensed Rows (what the batch and the level-by-level
-    evaluation use); ``steps`` per level with nonlinear groups: (the map from the base
-    values known so far to the groups' port values, that count, [(law, port slices,
-    output slice)]); ``F`` every signal, ``D`` the raw integrator inputs and ``Dop`` the
-    derivative (D with the non-integrating rows zero) over the base; ``nl_sig`` /
-    ``nl_pos`` the signals and base positions of the raw nonlinear outputs. A clip bit
-    that holds a nonlinear output makes the output a constant for its readers; its raw
-    value still fills its base position (aux).
+    Walking the elements in evaluation order, every signal becomes a row over the base
+    (``sub``: signal -> {base index: coefficient}). ``steps``, per level with nonlinear
+    groups: (the map from the base values known so far to the groups' port values, that
+    count, [(law, its port slices, their picker, whether it has several, its output
+    slice)]). ``F`` maps the base to every signal, ``D`` to the raw integrator inputs,
+    ``Dop`` to the derivative (D without the rows of integrators that do not integrate);
+    ``nl_sig`` are the signals of the raw nonlinear outputs (base positions 1 + n_int
+    on). A clip bit that holds a nonlinear output makes it a constant for its readers;
+    its raw value still fills its base position (aux). ``level_rows`` are the per-level
+    condensed Rows of the level-by-level evaluation (a sweep's batch), made on demand.
     """
 
     def __init__(self, circ, bits):
         self.bits = bits
         self.opmask = np.array([el.operating(bits) for el in circ.m.integrators], dtype=float)
         self.ic_active = circ.resetting(bits)
-        self.lin = [Rows(len(lin), condense(lin, bits)) if lin else None
-                    for lin, _, _ in circ.groups]
+        self._lin = None
         sub = {ONE: {0: 1.0}}
         for i, s in enumerate(circ.int_sig.tolist()):
             sub[s] = {1 + i: 1.0}
         nb = 1 + len(circ.int_sig)
         self.steps, nl_sig = [], []
-        for (lin, _, groups), rows in zip(circ.groups, self.lin):
-            if rows is not None:
-                acc = [[] for _ in lin]
-                for r, s, c in zip(rows.row.tolist(), rows.src.tolist(), rows.coef.tolist()):
-                    acc[r].append((s, c))
-                for el, row in zip(lin, acc):
-                    sub[el.sig] = _over(row, sub)
+        for lin, _, groups in circ.groups:
+            for el in lin:
+                sub[el.sig] = _over(el.row(bits), sub)
             ports, calls = [], []
             for g in groups:
                 fixed = g.latched_rows(self)
@@ -164,7 +175,8 @@ class Regime:
                 for port in g.ports():
                     parts.append(slice(len(ports), len(ports) + n))
                     ports += [_over(row, sub) for row in port]
-                calls.append((g.law, parts, slice(nb, nb + n)))
+                calls.append((g.law, parts, itemgetter(*parts), len(parts) > 1,
+                              slice(nb, nb + n)))
                 held = g.held(bits)
                 for i, s in enumerate(g.idx.tolist()):
                     hold = held is not None and held[0][i]
@@ -172,20 +184,22 @@ class Regime:
                 nl_sig += g.idx.tolist()
                 nb += n
             if calls:
-                known = calls[0][2].start
+                known = calls[0][4].start
                 self.steps.append((linear_map(len(ports), known, _entries(ports)), known, calls))
         self.n_base = nb
         self.nl_sig = np.array(nl_sig, dtype=int)
-        self.nl_pos = np.arange(1 + len(circ.int_sig), nb)
-        n_sig = circ.n_sig
-        self.F = Rows(n_sig, _entries([sub[s] for s in range(n_sig)]))
-        d_rows = [[] for _ in circ.int_sig]
-        for r, s, c in zip(circ.D.row.tolist(), circ.D.src.tolist(), circ.D.coef.tolist()):
-            d_rows[r].append((s, c))
-        d = [_over(row, sub) for row in d_rows]
+        self.F = Rows(circ.n_sig, _entries([sub[s] for s in range(circ.n_sig)]))
+        d = [_over(el.d_row(), sub) for el in circ.m.integrators]
         self.D = linear_map(len(d), nb, _entries(d))
         self.Dop = linear_map(len(d), nb, _entries(
             [row if on else {} for row, on in zip(d, self.opmask)]))
+
+    def level_rows(self, circ):
+        """Per level, its linear elements' condensed Rows (None for a level without)."""
+        if self._lin is None:
+            self._lin = [Rows(len(lin), condense(lin, self.bits)) if lin else None
+                         for lin, _, _ in circ.groups]
+        return self._lin
 
 
 class Circuit:
@@ -209,9 +223,9 @@ class Circuit:
             lin_idx = np.array([el.sig for el in lin], dtype=int)
             self.groups.append((lin, lin_idx, [cls(els, n, machine) for cls, els in nl.items()]))
         self.all_groups = [g for _, _, gs in self.groups for g in gs]
+        self.domain_groups = [g for g in self.all_groups if g.FAULT]
         self.ic_active = np.zeros(len(model.integrators), dtype=bool)
         self.bits = None
-        self.lin = None
         self.reg = None
         self._regimes = {}
 
@@ -232,9 +246,19 @@ class Circuit:
             if len(self._regimes) >= REGIME_CACHE:
                 del self._regimes[next(iter(self._regimes))]
             reg = self._regimes[key] = Regime(self, self.bits)
-        self.reg, self.lin = reg, reg.lin
+        if self.reg is None:
+            self._scratch = np.empty(reg.n_base)
+            self._scratch[0] = 1.0
+            self._x_at = slice(1, 1 + self.n_int)
+            self._nl_at = slice(1 + self.n_int, reg.n_base)
+        self.reg = reg
         self.opmask, self.ic_active = reg.opmask, reg.ic_active
         self.off = np.where(self.bits, self.off1, self.off0)
+
+    @property
+    def lin(self):
+        """Per level, the latched linear map of its linear elements (Rows, or None)."""
+        return self.reg.level_rows(self)
 
     def resetting(self, bits=None):
         """Integrators held in IC by logic or by their static mode (bool array), under
@@ -244,14 +268,23 @@ class Circuit:
 
     # ------------------------------------------------------------- evaluation
     def base(self, x):
-        """The base values b (..., n_base) at integrator state x (..., n_integrators)."""
+        """The base values b (..., n_base) at integrator state x (..., n_integrators).
+        For one state (x 1-D) b is the circuit's scratch array, valid until the next call."""
         reg = self.reg
+        if x.ndim == 1:
+            b = self._scratch
+            b[self._x_at] = x
+            for ports, known, calls in reg.steps:
+                u = ports.apply(b[:known])
+                for law, _, pick, several, out in calls:
+                    b[out] = law(*pick(u)) if several else law(pick(u))
+            return b
         b = np.empty(x.shape[:-1] + (reg.n_base,))
         b[..., 0] = 1.0
-        b[..., 1:self.n_int + 1] = x
+        b[..., self._x_at] = x
         for ports, known, calls in reg.steps:
             u = ports.apply(b[..., :known])
-            for law, parts, out in calls:
+            for law, parts, _, _, out in calls:
                 b[..., out] = law(*[u[..., p] for p in parts])
         return b
 
@@ -263,7 +296,7 @@ class Circuit:
     def _outputs(self, b):
         reg = self.reg
         aux = np.zeros(b.shape[:-1] + (self.n_sig,))
-        aux[..., reg.nl_sig] = b[..., reg.nl_pos]
+        aux[..., reg.nl_sig] = b[..., self._nl_at]
         return reg.F.apply(b), aux
 
     def signals(self, x):
@@ -313,7 +346,7 @@ class Circuit:
         """[(element id, message, value, margin)] of every element with a domain (the
         square-root and division forms); margin >= 0 is a fault. ``sqrt`` False leaves
         out the square-root inputs (machine setting sqrt_negative = 1)."""
-        return [m for g in self.all_groups for m in g.domain_margins(y, sqrt)]
+        return [m for g in self.domain_groups for m in g.domain_margins(y, sqrt)]
 
     def domain_faults(self, y, sqrt=True):
         """The elements of domain_margins that are at fault: [(id, message)]."""

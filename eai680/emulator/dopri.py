@@ -31,6 +31,9 @@ P = np.array([
     [0, -282668133 / 205662961, 2019193451 / 616988883, -1453857185 / 822651844],
     [0, 40617522 / 29380423, -110615467 / 29380423, 69997945 / 29380423],
 ])
+# A's rows, then B's first six weights, as one matrix: stage i (x1 for i = 6) combines
+# K[:i] with _STAGE_ROWS[i, :i]
+_STAGE_ROWS = np.array([np.pad(a, (0, 6 - len(a))) for a in A] + [B[:6]])
 _A, _B, _C, _E, _P = A, B, C, E, P   # the earlier names, which solver.py still imports
 
 # ------------------------------------------------------------- controller tuning
@@ -81,10 +84,11 @@ def dp_step(deriv, x, f0, h, dx=None):
     K = np.empty((7, len(x)))
     K[0] = f0
     xi = x
+    hA = h * _STAGE_ROWS
     for i in range(1, 6):
-        xi = x + h * (A[i] @ K[:i])
+        xi = x + hA[i, :i].dot(K[:i])
         K[i] = dx(xi)
-    x1 = x + h * (B[:6] @ K[:6])
+    x1 = x + hA[6, :6].dot(K[:6])
     out1 = deriv(x1)
     K[6] = out1[0]
     return x1, K, out1, xi
