@@ -1,0 +1,144 @@
+"""The condensed evaluation of a latched regime (circuit.Regime) against the level-by-level
+evaluation it replaces in a single run (the one a sweep's batch still uses).
+
+Level by level: y holds +1 and the states, each level's linear outputs are its condensed
+rows applied to y, each nonlinear group writes its outputs (Group.evaluate), rd = D y.
+The condensed form substitutes the rows across the levels onto the base values, so the
+two differ by rounding only: a few products of pot settings and gains on values of a few
+MU, hence the tolerance of 1e-12 MU. Every kind with a group or a regime bit is in the
+test circuit, with and without the machine's clip, under consistent and random bits.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numpy.testing import assert_allclose
+
+import eai680
+from eai680.blocks.kind import ONE
+from eai680.emulator.circuit import Circuit
+from eai680.emulator.dopri import dp_step
+from eai680.emulator.patchfile import parse_text
+
+TOL = 1e-12  # MU: rounding of condensed products (see the module docstring)
+
+ALL_KINDS = """\
+[machine]
+until = 1
+sample = 0.1
+{machine}
+[elements]
+A090 int in=-1 label=[ramp/1]
+A081 int in=A083 label=[s/1]
+A082 int in=A081 ic=-1 label=[c/1]
+A083 sum in=A082
+P001 pot in=-1 k=0.33
+C01 cmp a=A090 b=P001
+A001 int in=-1 ic=A081 reset=C01 label=[track/1]
+M01 mul x=A081 y=A082
+F01 fn in=A081 points=-1:0.5, 0:0, 0.5:0.25, 1:1
+A010 abs in=A081
+A011 sum in=A010, M01, F01 max=0.5 min=-0.5 label=[lim/1]
+P020 pot in=A082 k=0.25
+A020 hg in=P020 fb=M20 label=[root/1]
+M20 mul x=A020 y=A020
+A031 sum in=+1, A010
+A030 hg in=A081 fb=M30 label=[quot/1]
+M30 mul x=A030 y=A031
+A040 sum in=A030, A020, M01, A001 label=[out/1]
+"""
+
+
+def level_by_level(circ, x):
+    """(dx, y, aux, rd) the way the circuit evaluated before the condensed form."""
+    y, aux = np.zeros(circ.n_sig), np.zeros(circ.n_sig)
+    y[ONE] = 1.0
+    y[circ.int_sig] = x
+    for (_, lin_idx, groups), rows in zip(circ.groups, circ.lin):
+        if rows is not None:
+            y[lin_idx] = rows.apply(y)
+        for g in groups:
+            g.evaluate(y, aux, circ, False)
+    rd = circ.D.apply(y)
+    return rd * circ.opmask, y, aux, rd
+
+
+def models():
+    for machine in ("", "clip = 1.1"):
+        yield eai680.compile_patch(parse_text(ALL_KINDS.format(machine=machine), "all.patch"))
+    p = eai680.load("patches/copying_system.patch")
+    for case in ("appendix-c", "D-sawtooth", "noload-ramp", "B-retraction"):
+        yield eai680.compile_patch(p, case=case)
+
+
+def test_condensed_regime_equals_level_by_level():
+    rng = np.random.default_rng(7)
+    for model in models():
+        circ = Circuit(model)
+        n_surf = len(model.surfaces)
+        for k in range(12):
+            x = model.x0 + rng.normal(size=len(model.x0)) * 0.4
+            bits = circ.consistent_bits(x) if k % 2 else rng.random(n_surf) < 0.5
+            circ.set_bits(bits)
+            want = level_by_level(circ, x)
+            got = circ.deriv(x)
+            for a, b in zip(got, want):
+                assert_allclose(a, b, rtol=0, atol=TOL)
+            assert_allclose(circ.dx(x), want[0], rtol=0, atol=TOL)
+            y, aux = circ.signals(x)
+            assert_allclose(y, want[1], rtol=0, atol=TOL)
+            assert_allclose(aux, want[2], rtol=0, atol=TOL)
+
+
+def test_batched_condensed_evaluation_is_the_single_one():
+    """A batch of states evaluates row for row as each state alone (bit for bit)."""
+    model = eai680.compile_patch(parse_text(ALL_KINDS.format(machine="clip = 1.1"), "a.patch"))
+    circ = Circuit(model)
+    X = model.x0 + np.random.default_rng(3).normal(size=(5, len(model.x0))) * 0.4
+    circ.set_bits(circ.consistent_bits(X[0]))
+    batch = circ.deriv(X)
+    dxb = circ.dx(X)
+    for i, x in enumerate(X):
+        for a, b in zip(batch, circ.deriv(x)):
+            assert np.array_equal(a[i], b)
+        assert np.array_equal(dxb[i], circ.dx(x))
+
+
+def test_a_step_evaluates_in_full_only_its_last_stage():
+    """The five inner stages need dx alone; deriv (y, aux, rd too) only at x1."""
+    model = eai680.compile_patch("patches/copying_system.patch", case="appendix-c")
+    circ = Circuit(model)
+    circ.set_bits(circ.consistent_bits(model.x0))
+    calls = {"deriv": 0, "dx": 0}
+
+    def deriv(x):
+        calls["deriv"] += 1
+        return circ.deriv(x)
+
+    def dx(x):
+        calls["dx"] += 1
+        return circ.dx(x)
+
+    x = model.x0
+    f0 = circ.dx(x)
+    x1, K, out1, _ = dp_step(deriv, x, f0, 1e-3, dx)
+    assert calls == {"deriv": 1, "dx": 5}
+    x1_full, K_full, _, _ = dp_step(circ.deriv, x, f0, 1e-3)
+    assert_allclose(x1, x1_full, rtol=0, atol=TOL)
+    assert_allclose(K, K_full, rtol=0, atol=TOL)
+    assert np.array_equal(out1[1], circ.signals(x1)[0])
+
+
+def test_a_regime_is_condensed_once():
+    """Regimes recur (a surface flipping back and forth): each bit pattern is condensed
+    once and kept."""
+    model = eai680.compile_patch(parse_text(ALL_KINDS.format(machine=""), "all.patch"))
+    circ = Circuit(model)
+    a = np.zeros(len(model.surfaces), dtype=bool)
+    b = a.copy()
+    b[0] = True
+    circ.set_bits(a)
+    first = circ.reg
+    circ.set_bits(b)
+    assert circ.reg is not first
+    circ.set_bits(a)
+    assert circ.reg is first
