@@ -1,28 +1,24 @@
 """Numeric evaluation of a compiled circuit: the right-hand side the stepper calls.
 
-With every regime bit latched (comparator states, limiter and absolute-value sides),
-the linear elements of one level form a linear map of the signals set before them.
-``set_bits`` condenses it: walking the level's linear elements in evaluation order, each
-element's row has the rows of the same-level elements it reads substituted in, so every
-output becomes a short row over integrator outputs, the reference and earlier levels'
-outputs. Evaluating a level is then one gather, one multiply and one bincount over the
-condensed entries (``Rows``): its cost grows with the connections, not with the
-square of the signal count. The integrator inputs (D) and the switching surfaces (S)
-are kept as Rows too. Between levels, the nonlinear elements (multipliers, square-root
-and division forms, function generators) are evaluated as one numpy operation per kind.
-A sweep's batch (batch.py) evaluates this way, level by level.
+With every regime bit latched (comparator states, limiter and absolute-value sides,
+clip corners), each linear element is a row over the signals it reads, and a nonlinear
+group (blocks/kind.py Group) is a law applied to linear inputs, its ports. ``set_bits``
+condenses the regime (``Regime``): walking the elements in evaluation order, every
+signal becomes a short row over the base values b = [+1, the integrator states, the raw
+nonlinear outputs in evaluation order]. An evaluation then computes, per level with
+nonlinear groups, only the port values those groups read (one product) and their laws;
+the derivative is one more product of b, which is all a Dormand-Prince stage needs
+(``dx``); the outputs y, the raw nonlinear outputs aux and the raw integrator inputs rd
+(``deriv``, ``signals``) are one further product each. The cost grows with the
+connections, not with the square of the signal count. Regimes recur (a surface flipping
+back and forth), so each is condensed once and kept (REGIME_CACHE).
 
-A single run evaluates a latched regime more cheaply (``Regime``): every signal is
-condensed, across the levels, onto the base values b = [+1, the integrator states, the
-raw nonlinear outputs in evaluation order]. An evaluation then computes, per level with
-nonlinear groups, only the inputs those groups read (one product) and their law; the
-derivative is one more product of b. The Dormand-Prince stages need nothing else
-(``dx``); the signals, raw outputs and raw integrator inputs (``deriv``, ``signals``)
-are one further product of b. Regimes recur (a surface flipping back and forth), so
-each is condensed once and kept (REGIME_CACHE).
+A sweep's batch (batch.py) evaluates level by level instead, with coefficients stacked
+per variant: per level the condensed rows of its linear elements (``Circuit.lin``,
+``condense``) applied to the signals, then each group's ``evaluate``. The switching
+surfaces (S) are rows over [y, aux, rd].
 
-Arrays use the last axis for signals, so a leading batch axis is possible for the
-state; a sweep's batch (batch.py) also stacks the coefficients per variant.
+Arrays use the last axis for signals, so a leading batch axis is possible for the state.
 """
 from __future__ import annotations
 
@@ -33,10 +29,13 @@ import numpy as np
 from ..blocks.kind import ONE
 
 # A linear map of at most this many (rows x columns) is kept dense and applied as one
-# product: on this machine (numpy 2, one thread) a dense product of a few thousand
-# entries costs about what the sparse path's three calls (gather, multiply, bincount)
-# cost; beyond it the sparse rows win and their cost grows with the connections (the
-# N-oscillator patches reach 1,000 x 1,500).
+# product: measured (numpy 2.4, one thread), a dense product of 30 to 900 entries takes
+# 1-2 us against 3.5-7 us for the sparse path's gather, multiply and bincount; from a
+# few thousand entries on the sparse rows win, and their cost grows with the connections
+# (the N-oscillator patches reach 1,000 x 1,500). The map to every signal (F) stays
+# sparse whatever its size: a non-finite base value must reach only the signals that
+# depend on it (the stepper names the first output that ran away), and a dense product
+# would spread it (0 * inf is nan).
 DENSE_MAX = 4096
 REGIME_CACHE = 256   # condensed regimes kept per circuit (the oldest is dropped first)
 
@@ -145,8 +144,8 @@ class Regime:
     count, [(law, its port slices, their picker, whether it has several, its output
     slice)]). ``F`` maps the base to every signal, ``D`` to the raw integrator inputs,
     ``Dop`` to the derivative (D without the rows of integrators that do not integrate);
-    ``nl_sig`` are the signals of the raw nonlinear outputs (base positions 1 + n_int
-    on). A clip bit that holds a nonlinear output makes it a constant for its readers;
+    ``nl_sig`` are the signals of the raw nonlinear outputs (base positions ``nl_at``),
+    ``x_at`` the positions of the states. A clip bit that holds a nonlinear output makes it a constant for its readers;
     its raw value still fills its base position (aux). ``level_rows`` are the per-level
     condensed Rows of the level-by-level evaluation (a sweep's batch), made on demand.
     """
@@ -187,7 +186,11 @@ class Regime:
                 known = calls[0][4].start
                 self.steps.append((linear_map(len(ports), known, _entries(ports)), known, calls))
         self.n_base = nb
+        self.scratch = np.empty(nb)     # the base of a single state (see Circuit.base)
+        self.scratch[0] = 1.0
+        self.x_at, self.nl_at = slice(1, 1 + len(circ.int_sig)), slice(1 + len(circ.int_sig), nb)
         self.nl_sig = np.array(nl_sig, dtype=int)
+        self.off = np.where(bits, circ.off1, circ.off0)   # the surfaces' offsets
         self.F = Rows(circ.n_sig, _entries([sub[s] for s in range(circ.n_sig)]))
         d = [_over(el.d_row(), sub) for el in circ.m.integrators]
         self.D = linear_map(len(d), nb, _entries(d))
@@ -246,14 +249,8 @@ class Circuit:
             if len(self._regimes) >= REGIME_CACHE:
                 del self._regimes[next(iter(self._regimes))]
             reg = self._regimes[key] = Regime(self, self.bits)
-        if self.reg is None:
-            self._scratch = np.empty(reg.n_base)
-            self._scratch[0] = 1.0
-            self._x_at = slice(1, 1 + self.n_int)
-            self._nl_at = slice(1 + self.n_int, reg.n_base)
         self.reg = reg
         self.opmask, self.ic_active = reg.opmask, reg.ic_active
-        self.off = np.where(self.bits, self.off1, self.off0)
 
     @property
     def lin(self):
@@ -269,11 +266,11 @@ class Circuit:
     # ------------------------------------------------------------- evaluation
     def base(self, x):
         """The base values b (..., n_base) at integrator state x (..., n_integrators).
-        For one state (x 1-D) b is the circuit's scratch array, valid until the next call."""
+        For one state (x 1-D) b is the regime's scratch array, valid until the next call."""
         reg = self.reg
         if x.ndim == 1:
-            b = self._scratch
-            b[self._x_at] = x
+            b = reg.scratch
+            b[reg.x_at] = x
             for ports, known, calls in reg.steps:
                 u = ports.apply(b[:known])
                 for law, _, pick, several, out in calls:
@@ -281,7 +278,7 @@ class Circuit:
             return b
         b = np.empty(x.shape[:-1] + (reg.n_base,))
         b[..., 0] = 1.0
-        b[..., self._x_at] = x
+        b[..., reg.x_at] = x
         for ports, known, calls in reg.steps:
             u = ports.apply(b[..., :known])
             for law, parts, _, _, out in calls:
@@ -296,7 +293,7 @@ class Circuit:
     def _outputs(self, b):
         reg = self.reg
         aux = np.zeros(b.shape[:-1] + (self.n_sig,))
-        aux[..., reg.nl_sig] = b[..., self._nl_at]
+        aux[..., reg.nl_sig] = b[..., reg.nl_at]
         return reg.F.apply(b), aux
 
     def signals(self, x):
@@ -317,7 +314,7 @@ class Circuit:
         if not len(self.off0):
             return np.zeros(y.shape[:-1] + (0,))
         ext = np.concatenate((y, aux, rd), axis=-1)
-        return self.S.apply(ext) + self.off
+        return self.S.apply(ext) + self.reg.off
 
     def consistent_bits(self, x, bits=None, max_iter=20):
         """Bits that agree with the surfaces at state x (the start of a run, or static test).
