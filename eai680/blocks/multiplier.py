@@ -18,7 +18,7 @@ class MultiplierGroup(Group):
         self.c = np.array([MULTIPLIER_SIGN * (e.ins[0][1] * e.ins[1][1] / e.fb_k) for e in els])
 
     def ports(self):
-        return [[[(e.ins[0][0], 1.0)] for e in self.els], [[(e.ins[1][0], 1.0)] for e in self.els]]
+        return [[[(e.ins[k][0], 1.0)] for e in self.els] for k in (0, 1)]
 
     def law(self, x, y):
         return self.c * x * y

@@ -97,11 +97,32 @@ class Dense:
         return out
 
 
+class Gather:
+    """A map with exactly one entry per row: out[..., i] = coef[i] * v[..., src[i]] (plus
+    0.0, so a product of -0.0 reads 0.0, as the sum of a bincount does)."""
+
+    def __init__(self, entries):
+        self.src = np.array([s for _, s, _ in entries], dtype=int)
+        self.coef = np.array([c for _, _, c in entries], dtype=float)
+
+    def apply(self, v):
+        out = self.coef * v[..., self.src]
+        out += 0.0
+        return out
+
+
+def sparse_map(n_rows, entries):
+    """A Gather when every row has exactly one entry (entries in row order), else Rows."""
+    if len(entries) == n_rows and all(r == i for i, (r, _, _) in enumerate(entries)):
+        return Gather(entries)
+    return Rows(n_rows, entries)
+
+
 def linear_map(n_rows, n_cols, entries):
-    """Dense for a small map (DENSE_MAX), else sparse Rows."""
+    """Dense for a small map (DENSE_MAX), else sparse (sparse_map)."""
     if n_rows * n_cols <= DENSE_MAX:
         return Dense(n_rows, n_cols, entries)
-    return Rows(n_rows, entries)
+    return sparse_map(n_rows, entries)
 
 
 def condense(lin, bits):
@@ -145,9 +166,10 @@ class Regime:
     slice)]). ``F`` maps the base to every signal, ``D`` to the raw integrator inputs,
     ``Dop`` to the derivative (D without the rows of integrators that do not integrate);
     ``nl_sig`` are the signals of the raw nonlinear outputs (base positions ``nl_at``),
-    ``x_at`` the positions of the states. A clip bit that holds a nonlinear output makes it a constant for its readers;
-    its raw value still fills its base position (aux). ``level_rows`` are the per-level
-    condensed Rows of the level-by-level evaluation (a sweep's batch), made on demand.
+    ``x_at`` the positions of the states. A clip bit that holds a nonlinear output makes
+    it a constant for its readers; its raw value still fills its base position (aux).
+    ``level_rows`` are the per-level condensed Rows of the level-by-level evaluation (a
+    sweep's batch), made on demand.
     """
 
     def __init__(self, circ, bits):
@@ -191,7 +213,7 @@ class Regime:
         self.x_at, self.nl_at = slice(1, 1 + len(circ.int_sig)), slice(1 + len(circ.int_sig), nb)
         self.nl_sig = np.array(nl_sig, dtype=int)
         self.off = np.where(bits, circ.off1, circ.off0)   # the surfaces' offsets
-        self.F = Rows(circ.n_sig, _entries([sub[s] for s in range(circ.n_sig)]))
+        self.F = sparse_map(circ.n_sig, _entries([sub[s] for s in range(circ.n_sig)]))
         d = [_over(el.d_row(), sub) for el in circ.m.integrators]
         self.D = linear_map(len(d), nb, _entries(d))
         self.Dop = linear_map(len(d), nb, _entries(
