@@ -368,6 +368,8 @@ class _Stepper:
         self.progress = progress
         self.t0 = time.monotonic()
         self.has_domain = bool(circ.domain_margins(y0, True))
+        self.domain_groups = [g for g in circ.all_groups
+                              if g.margins(y0, self.check_sqrt) is not None]
         self._fault(0.0, y0)
         self.samples.put(np.array([0.0]), y0[None])
         if self.halt and self.lamps.counting().any():
@@ -445,7 +447,27 @@ class _Stepper:
                 self._fault(self.T + th * h, y)   # (rounding: report at the point itself)
             prev = th
 
+    def _step_clean(self, ys, A):
+        """True when no output of the step's points ys (middle, end; A = |ys|) ran away
+        and no domain form left its domain there: then ``_check_domain`` has nothing to
+        do. The same comparisons it makes, without locating anything."""
+        if not A.max() <= RUNAWAY_MU:         # (a NaN fails this too)
+            return False
+        if self.has_domain:
+            for g in self.domain_groups:
+                for y in ys:
+                    if g.margins(y, self.check_sqrt)[1].max() >= 0:
+                        return False
+        return True
+
     # ------------------------------------------------------------ overloads
+    def _quiet(self, A):
+        """True when no amplifier is in an excursion and none is above the threshold at
+        the step's points (rows of A = |y|): ``_step_peaks`` then has no peak to search
+        (it searches only above the threshold) and ``_overloads`` no crossing to locate,
+        no excursion to extend and nothing to halt on."""
+        return not self.lamps.over.any() and not A[:, self.amps].max(initial=0.0) > self.lamps.thr
+
     def _step_peaks(self, x, h, K, theta_end, ym, y1):
         """|y| of the amplifiers at the middle, with the peak of any overloaded amplifier
         that peaks inside this step located (golden section)."""
@@ -494,24 +516,27 @@ class _Stepper:
 
     # -------------------------------------------------------------- samples
     def _samples(self, x, h, K, T1, y1):
-        """Rows for the sample instants in (T, T1], interpolated all at once."""
+        """Rows for the sample instants in (T, T1], interpolated all at once. Only the
+        last row can be the step's end (the rows are a sample interval apart): it is y1,
+        whose peak the step has counted already."""
         s = self.samples
         while True:
             Ts = s.due(T1, SINK_CHUNK_ROWS)
-            if not len(Ts):
+            n = len(Ts)
+            if not n:
                 return
-            more = len(Ts) == SINK_CHUNK_ROWS
-            at_end = np.abs(Ts - T1) <= SAMPLE_RTOL * max(1.0, T1)
-            Y = np.empty((len(Ts), self.model.n_sig))
-            inner = ~at_end
-            if inner.sum() == 1:      # one row: the unbatched evaluation is cheaper
-                Y[inner] = self.outputs(dense(x, h, K, (Ts[inner][0] - self.T) / h))
-            elif inner.any():
-                Y[inner] = self.outputs(dense_many(x, h, K, (Ts[inner] - self.T) / h))
-            Y[at_end] = y1
-            self.peaks = np.maximum(self.peaks, np.abs(Y).max(axis=0))
+            inner = n - int(abs(Ts[-1] - T1) <= SAMPLE_RTOL * max(1.0, T1))
+            if inner == 0:
+                Y = y1[None]
+            else:
+                if inner == 1:      # one row: the unbatched evaluation is cheaper
+                    Yi = self.outputs(dense(x, h, K, (Ts[0] - self.T) / h))[None]
+                else:
+                    Yi = self.outputs(dense_many(x, h, K, (Ts[:inner] - self.T) / h))
+                self.peaks = np.maximum(self.peaks, np.abs(Yi).max(axis=0))
+                Y = Yi if inner == n else np.concatenate((Yi, y1[None]))
             s.put(Ts, Y)
-            if not more:
+            if n < SINK_CHUNK_ROWS:
                 return
 
     # --------------------------------------------------------------- events
@@ -729,9 +754,17 @@ class _Stepper:
             theta_end = 1.0
         y1 = out1[1]
         tm = 0.5 * theta_end
-        self._check_domain(x, h, K, (tm, theta_end), (ym, y1))
-        mid_peak = self._step_peaks(x, h, K, theta_end, ym, y1)
-        halt_theta = self._overloads(x, h, K, (tm, theta_end), (ym, y1), mid_peak)
+        ys = (ym, y1)
+        A = np.abs(ys)
+        if self._step_clean(ys, A) and self._quiet(A):
+            # nothing ran away, left its domain or came near the overload threshold:
+            # the peaks are the step's points' (the samples add theirs)
+            self.peaks = np.maximum(self.peaks, np.maximum(A[0], A[1]))
+            halt_theta = None
+        else:
+            self._check_domain(x, h, K, (tm, theta_end), ys)
+            mid_peak = self._step_peaks(x, h, K, theta_end, ym, y1)
+            halt_theta = self._overloads(x, h, K, (tm, theta_end), ys, mid_peak)
         if halt_theta is not None:
             Tc = T + halt_theta * h
             xh = dense(x, h, K, halt_theta)
