@@ -60,7 +60,7 @@ from ..errors import RunFault, UsageError
 from .circuit import Circuit
 from .dopri import (STABILITY_LIMIT, UNDERFLOW, StepControl, StiffnessTest, _B, _C, _E, _P, dense,
                     dense_many, dp_step, jacobian)
-from .sliding import Sliding, slides
+from .sliding import Sliding, bounces, slides
 
 __all__ = ["simulate", "RunResult", "Overload", "Chatter", "SampleSink", "MemorySink", "trace_rows",
            "_B", "_C", "_E", "_P", "_dense"]
@@ -82,6 +82,9 @@ STIFF_ZERO = 1e-12       # modes this much slower than the fastest count as zero
 SINK_CHUNK_ROWS = 4096   # rows handed to a sink at a time
 MEMORY_TRACE_BYTES = 2 ** 30  # a trace kept in memory (no sink) may take this much
 PROGRESS_STEPS = 500     # steps between progress calls and wall-time checks
+BOUNCE_MIN_THETA = 1e-3  # a dip this early in a step is taken as a crossing (no stall)
+REGIME_CACHE = 8         # circuits kept latched, one per regime: flipping back to a regime
+                         # seen lately costs no re-latching (set_bits condenses every row)
 _NONE = np.zeros(0)
 
 
@@ -247,6 +250,12 @@ def _locate(fun, bit_old):
     bit_old True means fun >= 0 is the old side. Illinois regula falsi; returns
     theta_b, the first point found on the new side (so the flipped bit agrees there).
     """
+    return _bracket(fun, bit_old)[1]
+
+
+def _bracket(fun, bit_old):
+    """(theta_a, theta_b) of ``_locate``: the last point found on the old side and the
+    first on the new, at most EVENT_XTOL apart."""
     is_new = (lambda v: v < 0) if bit_old else (lambda v: v > 0)
     a, b = 0.0, 1.0
     fa, fb = fun(a), fun(b)
@@ -270,7 +279,7 @@ def _locate(fun, bit_old):
             if side == -1:
                 fb *= 0.5
             side = -1
-    return b
+    return a, b
 
 
 def _count(n):
@@ -334,9 +343,9 @@ class _Stepper:
         self.model, self.m = model, m
         self.circ = circ = Circuit(model)
         self.rhs = circ.deriv
-        self.outputs = lambda x: circ.signals(x)[0]   # y alone (the rhs's, while sliding)
+        self.outputs = lambda x: self.circ.signals(x)[0]  # y alone (the rhs's, while sliding)
         self.sliding = None            # (Sliding, surface index, start T, d0, d1)
-        self.alt = None                # two more circuits for a sliding flow (lazily)
+        self.regimes = {}              # bits.tobytes() -> Circuit latched so (most recent last)
         self.T_end = T_end
         self.max_step = m["max_step"] if m["max_step"] > 0 else MAX_STEP_SAMPLES * model.sample_T
         self.ctl = StepControl(m["rtol"], m["atol"], self.max_step)
@@ -352,6 +361,7 @@ class _Stepper:
         self.T = 0.0
         self.bits = circ.consistent_bits(self.x)
         circ.set_bits(self.bits)
+        self.regimes[self.bits.tobytes()] = circ
         self.f0, y0, _, _ = circ.deriv(self.x)
         self.y_prev = y0
         self.nfev = 1
@@ -362,13 +372,13 @@ class _Stepper:
         self.events, self.chatter, self.notes = [], [], []
         self.flip_times = {}
         self.halted = None
-        self.stats = {"steps": 0, "rejected": 0, "events": 0}
+        self.stats = {"steps": 0, "rejected": 0, "events": 0, "bounces": 0}
         self.stiff = StiffnessTest()
         self.stiff_told = False
         self.progress = progress
         self.t0 = time.monotonic()
         self.has_domain = bool(circ.domain_margins(y0, True))
-        self.domain_groups = [g for g in circ.all_groups
+        self.domain_groups = [i for i, g in enumerate(circ.all_groups)
                               if g.margins(y0, self.check_sqrt) is not None]
         self._fault(0.0, y0)
         self.samples.put(np.array([0.0]), y0[None])
@@ -454,7 +464,8 @@ class _Stepper:
         if not A.max() <= RUNAWAY_MU:         # (a NaN fails this too)
             return False
         if self.has_domain:
-            for g in self.domain_groups:
+            for i in self.domain_groups:
+                g = self.circ.all_groups[i]
                 for y in ys:
                     if g.margins(y, self.check_sqrt)[1].max() >= 0:
                         return False
@@ -552,7 +563,11 @@ class _Stepper:
                 np.concatenate((self.bits, [True, True])))
 
     def _locate_surfaces(self, x, h, K, xm, outm, x1, out1):
-        """Earliest theta at which a surface disagrees with its bit, or None."""
+        """The earliest crossing of a surface: (theta_a, theta_b, across), the last point
+        found on the old side of every surface, the first on the new side of one, and
+        the surfaces across there; or None. Surfaces that cross together (two elements
+        watching one condition) are located once: a surface still on its side at the
+        earliest theta_a so far crosses no earlier, and is not searched."""
         if not len(self.bits):
             return None
         g, bits = self._switch_values(outm[1], outm[2], outm[3], xm)
@@ -565,14 +580,40 @@ class _Stepper:
             if not cr.any():
                 return None
         a, b = window
-        best = b
-        for j in np.flatnonzero(cr):
-            def g_at(u, j=j):
+        values = {}
+
+        def at(u):
+            """Every switch value at fraction u of the window (each point evaluated once)."""
+            v = values.get(u)
+            if v is None:
                 xs = dense(x, h, K, a + u * (b - a))
                 _, ys, auxs, rds = self.rhs(xs)
-                return self._switch_values(ys, auxs, rds, xs)[0][j]
-            best = min(best, a + _locate(g_at, bool(bits[j])) * (b - a))
-        return best
+                v = values[u] = self._switch_values(ys, auxs, rds, xs)[0]
+            return v
+
+        ua = ub = None
+        for j in np.flatnonzero(cr):
+            if ua is None:
+                ua = 1.0
+            elif not _mismatch(bits[j], at(ua)[j]):
+                continue
+            lo, hi = _bracket(lambda u, j=j, top=ua: at(u * top)[j], bool(bits[j]))
+            ua, ub = lo * ua, hi * ua
+        across = _mismatch(bits, at(ub))
+        return a + ua * (b - a), a + ub * (b - a), across
+
+    def _bounce(self, theta_old, across, x):
+        """True when the surfaces a step's interpolant crossed at x (theta_old being the
+        last point before) are all ones the field on both sides pushes back from
+        (sliding.bounces): the dip is the step's error, not a crossing. Not while sliding,
+        nor at the very start of a step (BOUNCE_MIN_THETA), which must make progress."""
+        if self.sliding is not None or theta_old < BOUNCE_MIN_THETA or not len(self.x):
+            return False
+        for j in np.flatnonzero(across):
+            c0, c1 = self._circuits_for(j)
+            if not bounces(c0, c1, j, x, bool(self.bits[j])):
+                return False
+        return True
 
     def _flip(self):
         """Flip every bit its surface disagrees with at the current instant, repeatedly;
@@ -591,7 +632,7 @@ class _Stepper:
                 s = model.surfaces[j]
                 self.events.append((self.T, s.owner, s.name, not bool(self.bits[j])))
             self.bits = self.bits ^ flip
-            circ.set_bits(self.bits)
+            circ = self._use(self.bits)
             now_reset = circ.resetting()
             for i in np.flatnonzero(was_reset & ~now_reset):
                 # leaving IC: the integrator starts from the value its output held
@@ -615,15 +656,40 @@ class _Stepper:
                                  f"{ZENO_FLIPS} times in {dq[-1] - dq[0]:.3g} s; give its "
                                  "comparator some hysteresis (hyst=) or break the loop")
 
+    def _latched(self, bits):
+        """A circuit latched at ``bits``, from the REGIME_CACHE most recently used ones; a
+        new regime takes a fresh circuit, or re-latches the least recently used one that
+        neither the run nor a sliding flow is using."""
+        key = bits.tobytes()
+        c = self.regimes.pop(key, None)
+        if c is None:
+            busy = {id(self.circ)}
+            if self.sliding is not None:
+                busy |= {id(self.sliding[0].c0), id(self.sliding[0].c1)}
+            if len(self.regimes) >= REGIME_CACHE:
+                old = next(k for k, v in self.regimes.items() if id(v) not in busy)
+                c = self.regimes.pop(old)
+            else:
+                c = Circuit(self.model)
+            c.set_bits(bits)
+        self.regimes[key] = c
+        return c
+
+    def _use(self, bits):
+        """Run on the circuit latched at ``bits`` (the rhs too, unless sliding)."""
+        self.circ = self._latched(bits)
+        if self.sliding is None:
+            self.rhs = self.circ.deriv
+        return self.circ
+
     def _circuits_for(self, j):
         """Two circuits latched like the run's except bit j (False, True)."""
-        if self.alt is None:
-            self.alt = (Circuit(self.model), Circuit(self.model))
-        for c, b in zip(self.alt, (False, True)):
+        out = []
+        for b in (False, True):
             bits = self.bits.copy()
             bits[j] = b
-            c.set_bits(bits)
-        return self.alt
+            out.append(self._latched(bits))
+        return out
 
     def _try_slide(self, flipped):
         """Enter sliding on the first flipped surface that both sides push onto. With no
@@ -644,14 +710,14 @@ class _Stepper:
     def _end_slide(self, side=None):
         """Leave the sliding flow; side: the bit of the side it leaves to (None: keep)."""
         sl, j, T0, d0, d1 = self.sliding
-        self.sliding, self.rhs = None, self.circ.deriv
+        self.sliding = None
         self.outputs = lambda x: self.circ.signals(x)[0]
         if side is not None and bool(self.bits[j]) != side:
             self.bits = self.bits.copy()
             self.bits[j] = side
             s = self.model.surfaces[j]
             self.events.append((self.T, s.owner, s.name, side))
-        self.circ.set_bits(self.bits)
+        self._use(self.bits)
         tau, r = self.switch_time, d0 / -d1
         period = tau * (2 + r + 1 / r)
         self.chatter.append(Chatter(self.model.surfaces[j].owner, self.model.surfaces[j].name,
@@ -742,14 +808,23 @@ class _Stepper:
         xm = dense(x, h, K, 0.5)
         outm = self.rhs(xm)
         self.nfev += 1
-        theta_end = self._locate_surfaces(x, h, K, xm, outm, x1, out1)
-        crossed = theta_end is not None
+        found = self._locate_surfaces(x, h, K, xm, outm, x1, out1)
+        crossed = found is not None
         ym = outm[1]
         if crossed:
+            theta_old, theta_end, across = found
             x1 = dense(x, h, K, theta_end)
             out1 = self.rhs(x1)
+            self.nfev += 1
+            if self._bounce(theta_old, across, x1):
+                # nothing crosses: the step ends on the old side of the dip, bits kept
+                theta_end, crossed = theta_old, False
+                x1 = dense(x, h, K, theta_end)
+                out1 = self.rhs(x1)
+                self.nfev += 1
+                self.stats["bounces"] += 1
             ym = self.outputs(dense(x, h, K, 0.5 * theta_end))
-            self.nfev += 2
+            self.nfev += 1
         else:
             theta_end = 1.0
         y1 = out1[1]
