@@ -475,3 +475,68 @@ def test_a_trace_too_big_for_memory_is_refused_before_the_run(cli, tmp_path, mon
     assert err.startswith("error: trace.csv would take about 144 GB (5,000,001 rows x 2,404 "
                           "columns), more than the 100 GB free"), err
     assert not (tmp_path / "o" / "trace.csv").exists()
+
+
+SQRT_LEAK = """
+[machine]
+until = 0.1
+sample = 0.001
+[parameters]
+c = 1e-5
+t0 = 0.05
+k = 0.1
+[elements]
+P005 pot in=-1 k=c
+P006 pot in=+1 k=c*t0
+A005 int in=P005 ic=P006 label=[u/1]
+A006 sum in=A005
+A001 int in=A006, P002 label=[x/1]
+A002 abs in=A001
+A003 hg in=A002 fb=M01
+M01 mul x=A003 y=A003
+A004 sum in=A003
+C01 cmp a=A001
+S01 switch in=A004 alt=A003 ctl=C01
+P002 pot in=S01 k=k label=[q/1]
+"""  # dx/dT = u - k sgn(x) sqrt|x|, u = c (T - t0): the copying system's hole flow at P_L = 0
+
+
+def test_a_stiff_pull_onto_a_surface_is_not_a_storm_of_events(tmp_path):
+    """x follows x* = sgn(u) (u/k)^2 (below 2.5e-11 here) under a pull whose slope is
+    infinite at 0: an explicit step overshoots it, so the interpolant keeps dipping across
+    x = 0 while the field there pushes x back. Such dips are the step's error, not
+    crossings: the run keeps the bits (it used to flip them twice per dip: ~290 events
+    and ~700 rejected steps). What remains is the one real crossing, where u and so x*
+    change sign (shortly after t0: x lags x* by its relaxation time), and x within
+    1e-9 of x* (10 x atol: the stiff pull holds the state within a few atol of x*)."""
+    r = eai680.run(_write(tmp_path, SQRT_LEAK))
+    st = r.result.stats
+    assert [e[1:] for e in r.events] == [("A002", "sign", True), ("C01", "logic", True)]
+    assert r.events[0][0] == pytest.approx(0.05, abs=1e-3)
+    assert st["rejected"] <= 5 and st["bounces"] > 100
+    u = r.trace("u")
+    np.testing.assert_allclose(r.trace("x"), np.sign(u) * (u / 0.1) ** 2, rtol=0, atol=1e-9)
+
+
+def test_two_elements_watching_one_condition_are_located_once(tmp_path, monkeypatch):
+    """C02 watches -s, C01 s: every crossing of one is a crossing of the other. The
+    second watcher adds no search of its own, only the sliding test of its flip (three
+    evaluations); it used to be searched again (about 18 evaluations a crossing)."""
+    calls = [0]
+    deriv = Circuit.deriv
+
+    def counted(self, x):
+        calls[0] += 1
+        return deriv(self, x)
+
+    monkeypatch.setattr(Circuit, "deriv", counted)
+    base = OSC.format(until=20) + "C01 cmp a=A002\n"
+    runs = []
+    for text in (base, base + "A004 sum in=A002\nC02 cmp a=A004\n"):
+        calls[0] = 0
+        runs.append((eai680.run(_write(tmp_path, text)), calls[0]))
+    (one, n1), (two, n2) = runs
+    crossings = sum(e[1] == "C02" for e in two.events)
+    assert crossings >= 3 and [e[0] for e in two.events if e[1] == "C01"] == \
+        [e[0] for e in one.events]
+    assert n2 - n1 <= 3 * crossings

@@ -11,11 +11,13 @@ average, Filippov's sliding solution: the right-hand side is the blend
 which keeps g at 0 (the small PULL term draws rounding drift back onto the surface). The
 outputs are blended the same way (a switch output reads as its average). Sliding ends
 where one side stops pushing back (d0 or -d1 reaches 0), located like any event; the
-trajectory leaves on that side. Where both sides push back to the side the trajectory
-came from, nothing crosses (``bounces``): the stepper keeps the bit. A real comparator
-switching every ``tau`` seconds would flip about 2 * duration / (tau (2 + r + 1/r))
-times, r = d0 / -d1, with a ripple of about tau (d0 - d1) MU on g: the run reports
-these estimates with the episode.
+trajectory leaves on that side. A real comparator switching every ``tau`` seconds would
+flip about 2 * duration / (tau (2 + r + 1/r)) times, r = d0 / -d1, with a ripple of about
+tau (d0 - d1) MU on g: the run reports these estimates with the episode.
+
+Where the latched side's own field pushes g back (``pushes_back``), nothing can cross:
+a step's interpolant that dips across there is the step's error, and the stepper keeps
+the bit instead of flipping it back and forth.
 """
 from __future__ import annotations
 
@@ -48,12 +50,12 @@ def _rates(circ, j, x, v0, v1):
     return rates
 
 
-def rates_across(circ0, circ1, j, x):
-    """(d0, d1): dg_j/dT at x under bit j False and True, or None where the two sides do
-    not meet on the surface: g jumps across its own switch (hysteresis; else the flip
-    moves the surface: an algebraic loop) or the flip starts or ends a reset.
+def slides(circ0, circ1, j, x):
+    """(d0, d1) when surface j attracts from both sides at x, else None.
 
-    circ0 and circ1 are latched alike except bit j (False, True).
+    circ0 and circ1 are latched alike except bit j (False, True). Sliding needs g to be
+    continuous across its own switch (else the flip moves the surface: an algebraic
+    loop) and both sides pushing back: d0 > 0 > d1.
     """
     if circ0.off0[j] != circ0.off1[j]:
         return None                        # hysteresis: ordinary located events
@@ -66,31 +68,27 @@ def rates_across(circ0, circ1, j, x):
     if not abs(g0 - g1) <= SLIDE_JUMP_TOL * max(1.0, float(np.max(np.abs(y0)))):
         return None
     d0, d1 = (float(r) for r in _rates(circ0, j, x, f0, f1))
-    return d0, d1
-
-
-def _both(d0, d1, sign):
-    """Both rates push toward the side ``sign`` (+1: g > 0), each with at least
-    SLIDE_MIN_RATE of the larger."""
     big = max(abs(d0), abs(d1))
-    return big > 0 and sign * d0 > SLIDE_MIN_RATE * big and sign * d1 > SLIDE_MIN_RATE * big
-
-
-def slides(circ0, circ1, j, x):
-    """(d0, d1) when surface j attracts from both sides at x (d0 > 0 > d1), else None."""
-    r = rates_across(circ0, circ1, j, x)
-    if r is not None and _both(r[0], -r[1], 1.0):
-        return r
+    if big > 0 and d0 > SLIDE_MIN_RATE * big and -d1 > SLIDE_MIN_RATE * big:
+        return d0, d1
     return None
 
 
-def bounces(circ0, circ1, j, x, old):
-    """True when the field on both sides of surface j at x pushes back to the side of
-    bit ``old``: a trajectory cannot cross there, so a step's interpolant that dips
-    across (an explicit step overshooting a stiff pull onto the surface, such as the
-    infinite slope of sqrt|g| at 0) has only its own error on the far side."""
-    r = rates_across(circ0, circ1, j, x)
-    return r is not None and _both(r[0], r[1], 1.0 if old else -1.0)
+def pushes_back(circ, x, f, bits, which):
+    """True when, at x under the latched field f = dx/dT, every surface in ``which``
+    (a boolean mask) moves back to the side of its bit (g rising for a set bit): the
+    trajectory cannot cross there, whatever the other side does, so an interpolant
+    that dips across has only its own error on the far side (an explicit step
+    overshooting a stiff pull onto the surface, such as the infinite slope of sqrt|g|
+    at 0). dg/dT by central differences along f (one batched evaluation)."""
+    size = float(np.max(np.abs(f), initial=0.0))
+    if not size > 0:
+        return False
+    d = SLIDE_DIFF * max(1.0, float(np.max(np.abs(x)))) / size
+    _, y, aux, rd = circ.deriv(np.stack((x + d * f, x - d * f)))
+    g = circ.surface_values(y, aux, rd)[:, which]
+    rate = (g[0] - g[1]) / (2 * d)
+    return bool(np.all(np.where(bits[which], rate, -rate) > 0))
 
 
 class Sliding:

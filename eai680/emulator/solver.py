@@ -60,7 +60,7 @@ from ..errors import RunFault, UsageError
 from .circuit import Circuit
 from .dopri import (STABILITY_LIMIT, UNDERFLOW, StepControl, StiffnessTest, _B, _C, _E, _P, dense,
                     dense_many, dp_step, jacobian)
-from .sliding import Sliding, bounces, slides
+from .sliding import Sliding, pushes_back, slides
 
 __all__ = ["simulate", "RunResult", "Overload", "Chatter", "SampleSink", "MemorySink", "trace_rows",
            "_B", "_C", "_E", "_P", "_dense"]
@@ -602,18 +602,15 @@ class _Stepper:
         across = _mismatch(bits, at(ub))
         return a + ua * (b - a), a + ub * (b - a), across
 
-    def _bounce(self, theta_old, across, x):
-        """True when the surfaces a step's interpolant crossed at x (theta_old being the
-        last point before) are all ones the field on both sides pushes back from
-        (sliding.bounces): the dip is the step's error, not a crossing. Not while sliding,
-        nor at the very start of a step (BOUNCE_MIN_THETA), which must make progress."""
+    def _bounce(self, theta_old, across, x, f):
+        """True when the latched field f at x, where a step's interpolant crossed the
+        surfaces ``across`` (theta_old being the last point before), pushes every one
+        of them back (sliding.pushes_back): the dip is the step's error, not a crossing.
+        Not while sliding, nor at the very start of a step (BOUNCE_MIN_THETA), which
+        must make progress."""
         if self.sliding is not None or theta_old < BOUNCE_MIN_THETA or not len(self.x):
             return False
-        for j in np.flatnonzero(across):
-            c0, c1 = self._circuits_for(j)
-            if not bounces(c0, c1, j, x, bool(self.bits[j])):
-                return False
-        return True
+        return pushes_back(self.circ, x, f, self.bits, across)
 
     def _flip(self):
         """Flip every bit its surface disagrees with at the current instant, repeatedly;
@@ -816,7 +813,7 @@ class _Stepper:
             x1 = dense(x, h, K, theta_end)
             out1 = self.rhs(x1)
             self.nfev += 1
-            if self._bounce(theta_old, across, x1):
+            if self._bounce(theta_old, across, x1, out1[0]):
                 # nothing crosses: the step ends on the old side of the dip, bits kept
                 theta_end, crossed = theta_old, False
                 x1 = dense(x, h, K, theta_end)
