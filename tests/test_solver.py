@@ -513,7 +513,7 @@ def test_a_stiff_pull_onto_a_surface_is_not_a_storm_of_events(tmp_path):
     st = r.result.stats
     assert [e[1:] for e in r.events] == [("A002", "sign", True), ("C01", "logic", True)]
     assert r.events[0][0] == pytest.approx(0.05, abs=1e-3)
-    assert st["rejected"] <= 5 and st["bounces"] > 100
+    assert st["rejected"] <= 5 and st["dips"] > 100
     u = r.trace("u")
     np.testing.assert_allclose(r.trace("x"), np.sign(u) * (u / 0.1) ** 2, rtol=0, atol=1e-9)
 

@@ -291,7 +291,8 @@ def summary(run, stats: LabelStats | None = None, verbose: bool = False) -> str:
     if verbose:
         s = run.result.stats
         lines.append(f"solver: {s['steps']} steps, {s['rejected']} rejected, {s['events']} "
-                     f"events, {s['rhs_evaluations']} circuit evaluations")
+                     f"events, {s.get('dips', 0)} dips (not crossings), "
+                     f"{s['rhs_evaluations']} circuit evaluations")
     lay = st.layout
     for j, name in enumerate(lay.label_names):
         unit = lay.label_units[name] or "unit not stated"

@@ -17,7 +17,12 @@ sliding.py):
    interpolant (EVENT_XTOL of the step), the step is cut there, the bits flip
    (repeatedly, while the flips themselves move other surfaces: at most
    MAX_EVENT_CASCADE times) and integration restarts from the event. A surface exactly
-   on zero agrees with either bit, so a stopped ramp does not retrigger.
+   on zero agrees with either bit, so a stopped ramp does not retrigger. Surfaces that
+   cross together (two elements watching one condition) are searched once. A crossing
+   where the latched field pushes every crossed surface back is the step's dip, not an
+   event (sliding.pushes_back): the step ends on the old side, the bits stay. Each
+   regime seen lately keeps its latched circuit (REGIME_CACHE), so flipping back costs
+   no re-latching.
 4. Sliding. When a flipped surface pushes back from both sides (a comparator switching
    a switch in its own loop, no hysteresis) the run follows Filippov's sliding flow on
    it (sliding.py) instead of chattering, until one side stops pushing back; each
@@ -82,7 +87,7 @@ STIFF_ZERO = 1e-12       # modes this much slower than the fastest count as zero
 SINK_CHUNK_ROWS = 4096   # rows handed to a sink at a time
 MEMORY_TRACE_BYTES = 2 ** 30  # a trace kept in memory (no sink) may take this much
 PROGRESS_STEPS = 500     # steps between progress calls and wall-time checks
-BOUNCE_MIN_THETA = 1e-3  # a dip this early in a step is taken as a crossing (no stall)
+DIP_MIN_THETA = 1e-3  # a dip this early in a step is taken as a crossing (no stall)
 REGIME_CACHE = 8         # circuits kept latched, one per regime: flipping back to a regime
                          # seen lately costs no re-latching (set_bits condenses every row)
 _NONE = np.zeros(0)
@@ -372,7 +377,7 @@ class _Stepper:
         self.events, self.chatter, self.notes = [], [], []
         self.flip_times = {}
         self.halted = None
-        self.stats = {"steps": 0, "rejected": 0, "events": 0, "bounces": 0}
+        self.stats = {"steps": 0, "rejected": 0, "events": 0, "dips": 0}
         self.stiff = StiffnessTest()
         self.stiff_told = False
         self.progress = progress
@@ -602,13 +607,13 @@ class _Stepper:
         across = _mismatch(bits, at(ub))
         return a + ua * (b - a), a + ub * (b - a), across
 
-    def _bounce(self, theta_old, across, x, f):
+    def _dip(self, theta_old, across, x, f):
         """True when the latched field f at x, where a step's interpolant crossed the
         surfaces ``across`` (theta_old being the last point before), pushes every one
         of them back (sliding.pushes_back): the dip is the step's error, not a crossing.
-        Not while sliding, nor at the very start of a step (BOUNCE_MIN_THETA), which
+        Not while sliding, nor at the very start of a step (DIP_MIN_THETA), which
         must make progress."""
-        if self.sliding is not None or theta_old < BOUNCE_MIN_THETA or not len(self.x):
+        if self.sliding is not None or theta_old < DIP_MIN_THETA or not len(self.x):
             return False
         return pushes_back(self.circ, x, f, self.bits, across)
 
@@ -813,13 +818,13 @@ class _Stepper:
             x1 = dense(x, h, K, theta_end)
             out1 = self.rhs(x1)
             self.nfev += 1
-            if self._bounce(theta_old, across, x1, out1[0]):
+            if self._dip(theta_old, across, x1, out1[0]):
                 # nothing crosses: the step ends on the old side of the dip, bits kept
                 theta_end, crossed = theta_old, False
                 x1 = dense(x, h, K, theta_end)
                 out1 = self.rhs(x1)
                 self.nfev += 1
-                self.stats["bounces"] += 1
+                self.stats["dips"] += 1
             ym = self.outputs(dense(x, h, K, 0.5 * theta_end))
             self.nfev += 1
         else:
