@@ -91,6 +91,7 @@ DIP_MIN_THETA = 1e-3  # a dip this early in a step is taken as a crossing (no st
 REGIME_CACHE = 8         # circuits kept latched, one per regime: flipping back to a regime
                          # seen lately costs no re-latching (set_bits condenses every row)
 _NONE = np.zeros(0)
+_TINY = np.finfo(float).tiny
 
 
 # ------------------------------------------------------------------- results
@@ -200,16 +201,20 @@ class _Samples:
         return k * self.dT if k < self.n else self.T_end
 
     def due(self, T1, limit):
-        """Sample times up to T1 (at most ``limit`` of them), from the next one on."""
-        hi = min(self.rows, self.k + limit)
-        last = T1 * (1 + SAMPLE_RTOL) + np.finfo(float).tiny
-        if self.k >= hi or self.time(self.k) > last:
+        """Sample times up to T1 (at most ``limit`` of them), from the next one on: the
+        grid rows j * sample_T <= T1 (a prefix, counted in scalars), then the end row."""
+        k, hi = self.k, min(self.rows, self.k + limit)
+        last = T1 * (1 + SAMPLE_RTOL) + _TINY
+        if k >= hi or self.time(k) > last:
             return _NONE
-        ks = np.arange(self.k, min(hi, self.n))
-        Ts = ks * self.dT
-        if hi > self.n:
+        j = min(hi, self.n, int(last / self.dT) + 2)   # rows from here on are past T1
+        while j > k and (j - 1) * self.dT > last:
+            j -= 1
+        j = max(j, k)
+        Ts = np.arange(k, j) * self.dT
+        if hi > self.n and j == self.n and self.T_end <= last:
             Ts = np.append(Ts, self.T_end)
-        return Ts[Ts <= last]
+        return Ts
 
     def put(self, Ts, Ys):
         i = 0
