@@ -540,3 +540,22 @@ def test_two_elements_watching_one_condition_are_located_once(tmp_path, monkeypa
     assert crossings >= 3 and [e[0] for e in two.events if e[1] == "C01"] == \
         [e[0] for e in one.events]
     assert n2 - n1 <= 3 * crossings
+
+
+def test_regime_circuits_are_reused_and_bounded():
+    """A regime seen lately keeps its latched circuit (flipping back costs no
+    re-latching); at most REGIME_CACHE are kept, and the run's own is never re-latched."""
+    from eai680.emulator.api import compile_patch
+    from eai680.emulator.solver import REGIME_CACHE, _Stepper
+
+    model = compile_patch(eai680.load("patches/copying_system.patch"), case="noload-ramp")
+    st = _Stepper(model, model.until_T, None, None)
+    own, own_bits = st.circ, st.bits.copy()
+    patterns = [np.array([(k >> i) & 1 for i in range(len(own_bits))], dtype=bool)
+                for k in range(3 * REGIME_CACHE)]
+    for bits in patterns + patterns[:2]:
+        c = st._latched(bits)
+        assert np.array_equal(c.bits, bits)
+        assert len(st.regimes) <= REGIME_CACHE
+    assert st._latched(patterns[1]) is c is st._latched(patterns[1])
+    assert st.circ is own and np.array_equal(own.bits, own_bits)
