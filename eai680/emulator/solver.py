@@ -87,7 +87,10 @@ STIFF_ZERO = 1e-12       # modes this much slower than the fastest count as zero
 SINK_CHUNK_ROWS = 4096   # rows handed to a sink at a time
 MEMORY_TRACE_BYTES = 2 ** 30  # a trace kept in memory (no sink) may take this much
 PROGRESS_STEPS = 500     # steps between progress calls and wall-time checks
-DIP_MIN_THETA = 1e-3  # a dip this early in a step is taken as a crossing (no stall)
+DIP_MIN_THETA = 1e-3     # a dip this early in a step is taken as a crossing (no stall)
+DIP_XTOL = 1e-6          # a dip is told from a crossing once bracketed to this fraction
+                         # of the window, and the step ends there: no search to EVENT_XTOL
+                         # (ending 1e-3 short of the dip cost rejected steps after it)
 REGIME_CACHE = 8         # circuits kept latched, one per regime: flipping back to a regime
                          # seen lately costs no re-latching (set_bits condenses every row)
 _NONE = np.zeros(0)
@@ -263,14 +266,20 @@ def _locate(fun, bit_old):
     return _bracket(fun, bit_old)[1]
 
 
-def _bracket(fun, bit_old):
+def _bracket(fun, bit_old, early=None):
     """(theta_a, theta_b) of ``_locate``: the last point found on the old side and the
-    first on the new, at most EVENT_XTOL apart."""
+    first on the new, at most EVENT_XTOL apart. ``early(a, b)``, if given, is asked once,
+    when the bracket first narrows to DIP_XTOL: True ends the search there (a dip needs
+    no precise place); otherwise the search goes on exactly as without it."""
     is_new = (lambda v: v < 0) if bit_old else (lambda v: v > 0)
     a, b = 0.0, 1.0
     fa, fb = fun(a), fun(b)
     side = 0
     for _ in range(EVENT_MAX_ITER):
+        if early is not None and b - a <= DIP_XTOL:
+            if early(a, b):
+                break
+            early = None
         if b - a <= EVENT_XTOL:
             break
         m = 0.5 * (a + b)
@@ -573,11 +582,15 @@ class _Stepper:
                 np.concatenate((self.bits, [True, True])))
 
     def _locate_surfaces(self, x, h, K, xm, outm, x1, out1):
-        """The earliest crossing of a surface: (theta_a, theta_b, across), the last point
-        found on the old side of every surface, the first on the new side of one, and
-        the surfaces across there; or None. Surfaces that cross together (two elements
-        watching one condition) are located once: a surface still on its side at the
-        earliest theta_a so far crosses no earlier, and is not searched."""
+        """The earliest crossing of a surface: (theta_a, theta_b, out, dip), the last
+        point found on the old side of every surface, the first on the new side of one,
+        whether it is only a dip (``_dip``), and the rhs where the step then ends (at
+        theta_a for a dip, else at theta_b); or None.
+
+        Surfaces that cross together (two elements watching one condition) are located
+        once: a surface still on its side at the earliest theta_a so far crosses no
+        earlier, and is not searched. A dip is told once the first search has bracketed
+        it to DIP_XTOL, where it ends; a crossing is searched on to EVENT_XTOL."""
         if not len(self.bits):
             return None
         g, bits = self._switch_values(outm[1], outm[2], outm[3], xm)
@@ -593,26 +606,39 @@ class _Stepper:
         values = {}
 
         def at(u):
-            """Every switch value at fraction u of the window (each point evaluated once)."""
+            """(switch values, rhs) at fraction u of the window (each point once)."""
             v = values.get(u)
             if v is None:
                 xs = dense(x, h, K, a + u * (b - a))
-                _, ys, auxs, rds = self.rhs(xs)
-                v = values[u] = self._switch_values(ys, auxs, rds, xs)[0]
+                out = self.rhs(xs)
+                v = values[u] = (self._switch_values(out[1], out[2], out[3], xs)[0], out)
             return v
+
+        is_dip = False
+
+        def early(lo, hi):
+            """A dip: nothing across at lo, and the field at hi pushes back all across."""
+            nonlocal is_dip
+            gb, out = at(hi)
+            is_dip = (not _mismatch(bits, at(lo)[0]).any()
+                      and self._dip(a + lo * (b - a), _mismatch(bits, gb), out[0],
+                                    dense(x, h, K, a + hi * (b - a))))
+            return is_dip
 
         ua = ub = None
         for j in np.flatnonzero(cr):
-            if ua is None:
-                ua = 1.0
-            elif not _mismatch(bits[j], at(ua)[j]):
+            if ua is not None and not _mismatch(bits[j], at(ua)[0][j]):
                 continue
-            lo, hi = _bracket(lambda u, j=j, top=ua: at(u * top)[j], bool(bits[j]))
-            ua, ub = lo * ua, hi * ua
-        across = _mismatch(bits, at(ub))
-        return a + ua * (b - a), a + ub * (b - a), across
+            first = ua is None     # (a later, earlier crossing is searched to the end)
+            top = 1.0 if first else ua
+            lo, hi = _bracket(lambda u, j=j: at(u * top)[0][j], bool(bits[j]),
+                              early if first else None)
+            if not first:
+                is_dip = False
+            ua, ub = lo * top, hi * top
+        return a + ua * (b - a), a + ub * (b - a), at(ua if is_dip else ub)[1], is_dip
 
-    def _dip(self, theta_old, across, x, f):
+    def _dip(self, theta_old, across, f, x):
         """True when the latched field f at x, where a step's interpolant crossed the
         surfaces ``across`` (theta_old being the last point before), pushes every one
         of them back (sliding.pushes_back): the dip is the step's error, not a crossing.
@@ -819,19 +845,14 @@ class _Stepper:
         crossed = found is not None
         ym = outm[1]
         if crossed:
-            theta_old, theta_end, across = found
-            x1 = dense(x, h, K, theta_end)
-            out1 = self.rhs(x1)
-            self.nfev += 1
-            if self._dip(theta_old, across, x1, out1[0]):
+            theta_old, theta_end, out1, is_dip = found
+            if is_dip:
                 # nothing crosses: the step ends on the old side of the dip, bits kept
                 theta_end, crossed = theta_old, False
-                x1 = dense(x, h, K, theta_end)
-                out1 = self.rhs(x1)
-                self.nfev += 1
                 self.stats["dips"] += 1
+            x1 = dense(x, h, K, theta_end)
             ym = self.outputs(dense(x, h, K, 0.5 * theta_end))
-            self.nfev += 1
+            self.nfev += 2
         else:
             theta_end = 1.0
         y1 = out1[1]
