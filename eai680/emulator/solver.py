@@ -91,8 +91,10 @@ DIP_MIN_THETA = 1e-3     # a dip this early in a step is taken as a crossing (no
 DIP_XTOL = 1e-6          # a dip is told from a crossing once bracketed to this fraction
                          # of the window, and the step ends there: no search to EVENT_XTOL
                          # (ending 1e-3 short of the dip cost rejected steps after it)
-REGIME_CACHE = 8         # circuits kept latched, one per regime: flipping back to a regime
-                         # seen lately costs no re-latching (set_bits condenses every row)
+REGIME_CACHE = 32        # circuits kept latched, one per regime: flipping back to a regime
+                         # seen lately costs no re-latching (set_bits condenses every row);
+                         # the copying patch's cases visit up to ~30, counting the sliding
+                         # test's neighbours (8 re-latched 113-217 times a run)
 _NONE = np.zeros(0)
 _TINY = np.finfo(float).tiny
 
