@@ -34,7 +34,6 @@ P = np.array([
 # A's rows, then B's first six weights, as one matrix: stage i (x1 for i = 6) combines
 # K[:i] with _STAGE_ROWS[i, :i]
 _STAGE_ROWS = np.array([np.pad(a, (0, 6 - len(a))) for a in A] + [B[:6]])
-_A, _B, _C, _E, _P = A, B, C, E, P   # the earlier names, which solver.py still imports
 
 # ------------------------------------------------------------- controller tuning
 SAFETY = 0.9           # step-size controller safety factor

@@ -63,13 +63,11 @@ import numpy as np
 
 from ..errors import RunFault, UsageError
 from .circuit import Circuit
-from .dopri import (STABILITY_LIMIT, UNDERFLOW, StepControl, StiffnessTest, _B, _C, _E, _P, dense,
-                    dense_many, dp_step, jacobian)
+from .dopri import (STABILITY_LIMIT, UNDERFLOW, StepControl, StiffnessTest, dense, dense_many,
+                    dp_step, jacobian)
 from .sliding import Sliding, pushes_back, slides
 
-__all__ = ["simulate", "RunResult", "Overload", "Chatter", "SampleSink", "MemorySink", "trace_rows",
-           "_B", "_C", "_E", "_P", "_dense"]
-_dense = dense  # the name the tests know
+__all__ = ["simulate", "RunResult", "Overload", "Chatter", "SampleSink", "MemorySink", "trace_rows"]
 
 EVENT_XTOL = 1e-13       # event location tolerance, as a fraction of the step
 EVENT_MAX_ITER = 200     # regula falsi iterations (the tolerance is reached long before)
@@ -91,8 +89,10 @@ DIP_MIN_THETA = 1e-3     # a dip this early in a step is taken as a crossing (no
 DIP_XTOL = 1e-6          # a dip is told from a crossing once bracketed to this fraction
                          # of the window, and the step ends there: no search to EVENT_XTOL
                          # (ending 1e-3 short of the dip cost rejected steps after it)
-REGIME_CACHE = 32        # circuits kept latched, one per regime: flipping back to a regime
-                         # seen lately costs no re-latching (set_bits condenses every row);
+REGIME_CACHE = 32        # circuits kept latched, one per regime (a sliding flow and its
+                         # test need two or three latched at once): flipping back to a regime
+                         # seen lately costs no re-latching (set_bits re-latches every group,
+                         # and condenses the rows of a regime that circuit has not seen);
                          # the copying patch's cases visit up to ~30, counting the sliding
                          # test's neighbours (8 re-latched 113-217 times a run)
 _NONE = np.zeros(0)
