@@ -5,7 +5,8 @@
 In one process, so the ratios hold on a shared machine:
   1. one single run of case ``appendix-c`` (eai680.run: compile and run);
   2. eai680.sweep over omega 10..300 rad/s (--omega values) x G_a 0.05..0.2 (--ga values),
-     one vectorised batch, compile of every variant included;
+     one vectorised batch, compile of every variant included (and its cost per variant,
+     so a change of the single run's speed can be set against it);
   3. a loop of scipy solve_ivp LSODA runs (rtol 1e-8) of the hand-written unscaled
      equations, one per variant (every --lsoda-every-th variant is timed and the time
      scaled to all of them, to keep the benchmark short), with the largest difference of
@@ -67,8 +68,9 @@ def measure(n_omega=40, n_ga=25, lsoda_every=1, until=None, out=sys.stdout):
         ("single run appendix-c (compile + run)", f"{t_single:.3f} s",
          f"{single.result.stats['steps']} steps"),
         (f"eai680.sweep, {n} variants (omega x G_a), one batch", f"{t_sweep:.3f} s",
-         f"{t_sweep / t_single:.1f}x the single run; steps per variant "
-         f"{min(steps)}..{max(steps)}; {', '.join(f'{c} {s}' for s, c in status.items())}"),
+         f"{t_sweep / t_single:.1f}x the single run; {1e3 * t_sweep / n:.1f} ms per variant; "
+         f"steps per variant {min(steps)}..{max(steps)}; "
+         f"{', '.join(f'{c} {s}' for s, c in status.items())}"),
         (f"loop of {n} scipy LSODA runs (rtol {LSODA_RTOL:g})", f"{t_loop:.3f} s",
          f"{timed} timed{' and scaled' if timed < n else ''}; the sweep is "
          f"{t_loop / t_sweep:.1f}x faster; final Y_c agrees within "
@@ -77,7 +79,8 @@ def measure(n_omega=40, n_ga=25, lsoda_every=1, until=None, out=sys.stdout):
     w = max(len(r[0]) for r in rows)
     for what, wall, note in rows if out is not None else ():
         print(f"{what:<{w}}  {wall:>10}  {note}", file=out)
-    return {"single": t_single, "sweep": t_sweep, "lsoda_loop": t_loop, "variants": n}
+    return {"single": t_single, "sweep": t_sweep, "lsoda_loop": t_loop, "variants": n,
+            "per_variant": t_sweep / n}
 
 
 def main(argv=None):

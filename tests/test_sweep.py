@@ -256,3 +256,36 @@ def test_python_api_messages_name_its_arguments(patches_dir):
     with pytest.raises(eai680.UsageError, match=r"^machine setting 'rtol' must be between 0 "
                                                 r"and 1, got 2 \(from vary rtol\)$"):
         eai680.sweep(path, vary={"rtol": "2"})
+
+
+def test_batch_evaluation_is_each_variants_circuit(patches_dir):
+    """The batch's packed, signal-major evaluation (union rows in layers, gathered Parts,
+    scratch arrays) computes for every row what that variant's own Circuit computes, for
+    the whole batch and for a subset with repeats, also after bits change (new union
+    entries, a re-layout). Only the order of a row's sum may differ: 1e-12 relative."""
+    from eai680.emulator.batch import build
+    patch = eai680.load(str(patches_dir / "copying_system.patch"))
+    models = [eai680.compile_patch(patch, case="appendix-c",
+                                   set={"omega": om, "G_a": ga})
+              for om, ga in ((10, 0.05), (150, 0.1), (300, 0.2), (75, 0.15))]
+    [(_, bc)] = build(models)
+    rng = np.random.default_rng(3)
+    for trial in range(4):
+        x = rng.uniform(-0.6, 0.6, (len(models), bc.n_int))
+        for v, c in enumerate(bc.circs):
+            bits = c.consistent_bits(x[v]) if trial % 2 == 0 else \
+                rng.integers(0, 2, bc.n_surf).astype(bool)
+            bc.set_bits(v, bits)
+        for idx in (None, np.array([2, 0, 2, 3])):
+            rows = np.arange(len(models)) if idx is None else idx
+            part = bc.part(idx)
+            dx, y, aux, rd = bc.deriv(x[rows], part)
+            sv = bc.surface_values(y, aux, rd, part)
+            assert_allclose(bc.rates(x[rows], part), dx, rtol=0, atol=0)
+            assert_allclose(bc.surfaces_at(x[rows], part), sv, rtol=0, atol=0)
+            for j, v in enumerate(rows):
+                c = bc.circs[v]
+                want = c.deriv(x[v])
+                for got, exp in zip((dx[j], y[j], aux[j], rd[j]), want):
+                    assert_allclose(got, exp, rtol=1e-12, atol=1e-12)
+                assert_allclose(sv[j], c.surface_values(*want[1:]), rtol=1e-12, atol=1e-12)

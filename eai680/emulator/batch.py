@@ -8,7 +8,8 @@ Circuit condenses its linear maps and latches its groups exactly as in a single 
 the batch copies the result into its row of the stacked arrays:
 
 * per level, the condensed linear rows over the union of the variants' patterns
-  (``Union``: coefficients (variants, entries), a zero where a variant has no entry);
+  (``Union``: coefficients (entries, variants), a zero where a variant has no entry;
+  the signals are held signal-major, (signals, variants), so a gather copies whole rows);
 * the integrator inputs D and the surface rows S the same way, offsets (variants, n_surf);
 * per nonlinear group, the arrays its kind declares in ``Group.VARIANT``, stacked on a
   leading variant axis; the kind's own evaluation broadcasts over it.
@@ -25,7 +26,7 @@ import copy
 import numpy as np
 
 from ..blocks.kind import ONE
-from .circuit import Circuit, sum_rows
+from .circuit import Circuit
 
 
 def structure(model, circ):
@@ -42,62 +43,102 @@ def structure(model, circ):
             tuple(el.id for el in model.integrators), model.amplifiers.tobytes(),
             model.values.machine["clip"], tuple(groups))
 
+MAX_SCRATCH = 64          # scratch arrays kept (by owner and shape) before starting afresh
+Y_TAG, AUX_TAG, EXT_TAG = "y", "aux", "ext"   # owners of the evaluation's scratch arrays
+
 
 class Union:
-    """Sparse rows whose pattern is the union over the variants, coefficients per variant."""
+    """Sparse rows whose pattern is the union over the variants, coefficients per variant.
+
+    Signal-major: ``coef`` is (entries, variants) and the values an apply reads are
+    (sources, rows), so a gather takes whole contiguous rows of the batch. The entries
+    are kept in layers: layer 0 holds one entry of every row (a zero coefficient on the
+    +1 reference for a row no variant has an entry in), in row order; layer k the k-th
+    entry of the rows that have one. A row sum is then a few whole-array adds (bincount
+    and reduceat are slow across the variant axis). A key no variant uses any longer is
+    dropped at the next re-layout.
+    """
 
     def __init__(self, n_rows, n_var):
         self.n_rows, self.n_var = n_rows, n_var
-        self._layout([], np.zeros((n_var, 0)))
+        self._layout([], np.zeros((0, n_var)))
 
-    def _layout(self, keys, coef):
-        self.keys, self.coef = keys, np.ascontiguousarray(coef)
-        self.slot = {k: i for i, k in enumerate(keys)}
-        self.row = np.array([k[0] for k in keys], dtype=int)
-        self.src = np.array([k[1] for k in keys], dtype=int)
-        self._flat = {}
+    def _layout(self, keys, coef, keep=()):
+        used = coef.any(axis=1) if len(keys) else np.zeros(0, dtype=bool)
+        live = {k: i for i, k in enumerate(keys) if used[i] or k in keep}
+        have = {k[0] for k in live}
+        order = sorted(live) + [(i, ONE) for i in range(self.n_rows) if i not in have]
+        rank, last = {}, None
+        for k in sorted(order):
+            rank[k] = rank[last] + 1 if last is not None and k[0] == last[0] else 0
+            last = k
+        order.sort(key=lambda k: (rank[k], k[0]))
+        self.keys = order
+        self.coef = np.zeros((len(order), self.n_var))
+        at = [j for j, k in enumerate(order) if k in live]
+        self.coef[at] = coef[[live[order[j]] for j in at]]
+        self.slot = {k: i for i, k in enumerate(order)}
+        self.src = np.array([k[1] for k in order], dtype=int)
+        self.layers = []          # (entry slice, its rows, or None for all rows), k >= 1
+        start = self.n_rows
+        for n in range(1, max(rank.values(), default=0) + 1):
+            rows = [k[0] for k in order[start:] if rank[k] == n]
+            stop = start + len(rows)
+            self.layers.append((slice(start, stop), None if len(rows) == self.n_rows
+                                else np.array(rows, dtype=int)))
+            start = stop
+        self.packed = False       # BatchCircuit._pack re-points coef into its block
 
     def put(self, v, rows):
         """Variant v's rows become ``rows`` (a circuit.Rows)."""
         keys = list(zip(rows.row.tolist(), rows.src.tolist()))
         new = [k for k in dict.fromkeys(keys) if k not in self.slot]
         if new:
-            self._layout(self.keys + new,
-                         np.concatenate((self.coef, np.zeros((self.n_var, len(new)))), axis=1))
-        self.coef[v] = 0.0
-        np.add.at(self.coef[v], [self.slot[k] for k in keys], rows.coef)
+            self.coef[:, v] = 0.0     # v's old entries leave: a key only v had may go
+            self._layout(self.keys + new, np.concatenate(
+                (self.coef, np.zeros((len(new), self.n_var)))), set(keys))
+        col = np.zeros(len(self.keys))
+        np.add.at(col, [self.slot[k] for k in keys], rows.coef)
+        self.coef[:, v] = col
 
-    def apply(self, vals, coef):
-        return sum_rows(self, coef * vals[..., self.src])
-
-
-def _stack(groups):
-    g = copy.copy(groups[0])
-    for a in g.VARIANT:
-        setattr(g, a, np.stack([np.asarray(getattr(h, a), dtype=float) for h in groups]))
-    return g
-
-
-def _take(g, idx):
-    h = copy.copy(g)
-    for a in g.VARIANT:
-        setattr(h, a, getattr(g, a)[idx])
-    return h
+    def apply(self, vals, coef, work=None):
+        """The rows at ``vals`` (sources, b) with ``coef`` (entries, b): (n_rows, b).
+        With ``work`` (BatchCircuit.scratch) the result is a view of a scratch array,
+        valid until the next call."""
+        if work is None:
+            prod = coef * vals[self.src]
+        else:
+            prod = np.take(vals, self.src, axis=0, out=work(self, (len(self.src), vals.shape[1])))
+            np.multiply(coef, prod, out=prod)
+        out = prod[:self.n_rows]
+        for sl, rows in self.layers:
+            if rows is None:
+                out += prod[sl]
+            else:
+                out[rows] += prod[sl]
+        return out
 
 
 class Part:
     """The batch's arrays for the variants ``idx`` (None: all, not copied): coefficients,
-    offsets, latched bits, integrator modes and the groups' VARIANT arrays."""
+    offsets, latched bits, integrator modes and the groups' VARIANT arrays, taken from
+    the batch's three packed blocks by three gathers."""
 
     def __init__(self, bc, idx):
-        def sel(a):
-            return a if idx is None else a[idx]
         self.idx, self.version = idx, bc.version
-        self.lin = [None if u is None else sel(u.coef) for u in bc.lin]
-        self.D, self.S = sel(bc.D.coef), sel(bc.S.coef)
-        self.off0, self.off1, self.bits = sel(bc.off0), sel(bc.off1), sel(bc.bits)
-        self.opmask, self.ic_active = sel(bc.opmask), sel(bc.ic_active)
-        self.groups = [[g if idx is None else _take(g, idx) for g in gs] for gs in bc.groups]
+        coef = bc.coef_block if idx is None else bc.coef_block[:, idx]
+        flt = bc.float_block if idx is None else bc.float_block[idx]
+        flags = bc.flag_block if idx is None else bc.flag_block[idx]
+        self.lin = [None if sl is None else coef[sl] for sl in bc.lin_slices]
+        self.D, self.S = coef[bc.D_slice], coef[bc.S_slice]
+        ns = bc.n_surf
+        self.off0, self.off1, self.opmask = flt[:, :ns], flt[:, ns:2 * ns], flt[:, 2 * ns:]
+        self.bits, self.ic_active = flags[:, :ns], flags[:, ns:]
+        if idx is None:
+            self.groups = bc.groups
+        else:
+            vals = bc.group_block[idx]
+            self.groups = [[bc.group_view(g, vals) for g in gs] for gs in bc.groups]
 
 
 class BatchCircuit:
@@ -109,20 +150,66 @@ class BatchCircuit:
         c0 = circs[0]
         self.n_sig, self.int_sig = c0.n_sig, c0.int_sig
         self.n_int, self.n_surf = len(c0.int_sig), len(c0.off0)
+        ns, ni = self.n_surf, self.n_int
         self.lin_idx = [idx for _, idx, _ in c0.groups]
         self.lin = [Union(len(lin), B) if lin else None for lin, _, _ in c0.groups]
         self.D, self.S = Union(self.n_int, B), Union(self.n_surf, B)
         for v, c in enumerate(circs):
             self.D.put(v, c.D)
             self.S.put(v, c.S)
-        self.off0 = np.array([c.off0 for c in circs]).reshape(B, self.n_surf)
-        self.off1 = np.array([c.off1 for c in circs]).reshape(B, self.n_surf)
-        self.groups = [[_stack([c.groups[L][2][k] for c in circs]) for k in range(len(gs))]
-                       for L, (_, _, gs) in enumerate(c0.groups)]
-        self.bits = np.zeros((B, self.n_surf), dtype=bool)
-        self.opmask = np.zeros((B, self.n_int))
-        self.ic_active = np.zeros((B, self.n_int), dtype=bool)
+        self._pack()
+        # offsets and integrator modes as floats, bits and IC flags as bools: one block each
+        self.float_block = np.zeros((B, 2 * ns + ni))
+        self.float_block[:, :ns] = np.array([c.off0 for c in circs]).reshape(B, ns)
+        self.float_block[:, ns:2 * ns] = np.array([c.off1 for c in circs]).reshape(B, ns)
+        self.flag_block = np.zeros((B, ns + ni), dtype=bool)
+        self.bits, self.ic_active = self.flag_block[:, :ns], self.flag_block[:, ns:]
+        self.opmask = self.float_block[:, 2 * ns:]
+        # the groups' VARIANT arrays: views into one (variants, values) block
+        layout, width = [], 0
+        for L, (_, _, gs) in enumerate(c0.groups):
+            for k, g in enumerate(gs):
+                for a in g.VARIANT:
+                    shape = np.shape(getattr(g, a))
+                    n = int(np.prod(shape))
+                    layout.append((L, k, a, slice(width, width + n), shape))
+                    width += n
+        self.group_block = np.zeros((B, width))
+        self.groups = [[copy.copy(g) for g in gs] for _, _, gs in c0.groups]
+        self._group_layout = {}
+        for L, k, a, sl, shape in layout:
+            for v, c in enumerate(circs):
+                self.group_block[v, sl] = np.ravel(getattr(c.groups[L][2][k], a))
+            self._group_layout.setdefault(id(self.groups[L][k]), []).append((a, sl, shape))
+        for gs in self.groups:
+            for g in gs:
+                self._point(g, self.group_block, self._group_layout.get(id(g), ()))
         self.version = 0          # counts set_bits: a Part of an older version is stale
+        self._work = {}           # scratch arrays by (owner, shape)
+
+    @staticmethod
+    def _point(g, block, layout):
+        for a, sl, shape in layout:
+            setattr(g, a, block[:, sl].reshape((block.shape[0],) + shape))
+
+    def group_view(self, g, vals):
+        """A copy of the stacked group g whose VARIANT arrays are views of ``vals`` (rows
+        of the group block)."""
+        h = copy.copy(g)
+        self._point(h, vals, self._group_layout.get(id(g), ()))
+        return h
+
+    def _pack(self):
+        """Every Union's coefficients as row slices of one (entries, variants) block."""
+        us = [u for u in self.lin if u is not None] + [self.D, self.S]
+        self.coef_block = np.concatenate([u.coef for u in us])
+        at = 0
+        for u in us:
+            n = len(u.keys)
+            u.coef, u.block_slice, u.packed = self.coef_block[at:at + n], slice(at, at + n), True
+            at += n
+        self.lin_slices = [None if u is None else u.block_slice for u in self.lin]
+        self.D_slice, self.S_slice = self.D.block_slice, self.S.block_slice
 
     def set_bits(self, v, bits):
         """Latch variant v's regime bits (its own Circuit condenses; the batch copies)."""
@@ -133,6 +220,8 @@ class BatchCircuit:
         for L, u in enumerate(self.lin):
             if u is not None:
                 u.put(v, c.lin[L])
+        if not all(u.packed for u in self.lin if u is not None):
+            self._pack()
         for gb, gv in zip((g for gs in self.groups for g in gs), c.all_groups):
             for a in gb.VARIANT:
                 getattr(gb, a)[v] = getattr(gv, a)
@@ -146,27 +235,70 @@ class BatchCircuit:
         return Part(self, idx)
 
     # ------------------------------------------------------------- evaluation
-    def signals(self, x, part):
-        """Outputs y and raw nonlinear outputs aux (rows, n_sig) at states x (rows, n_int)."""
-        y = np.zeros((x.shape[0], self.n_sig))
-        aux = np.zeros_like(y)
-        y[:, ONE] = 1.0
-        y[:, self.int_sig] = x
+    def scratch(self, owner, shape):
+        """A reusable array for a temporary that does not outlive one call. The batch's
+        arrays are hundreds of kB; allocated afresh, each would be page-faulted in again
+        (the allocator hands such blocks back to the system), which costs more than the
+        arithmetic on them."""
+        key = (id(owner), shape)
+        a = self._work.get(key)
+        if a is None:
+            if len(self._work) >= MAX_SCRATCH:
+                self._work.clear()
+            a = self._work[key] = np.empty(shape)
+        return a
+
+    def _signals(self, x, part, scratch=False):
+        """Outputs Y and raw nonlinear outputs AUX, signal-major (n_sig, rows), at states
+        x (rows, n_int); the kinds' evaluations see the (rows, n_sig) views. ``scratch``:
+        Y and AUX are scratch arrays (the caller keeps nothing of them)."""
+        b = x.shape[0]
+        # zeros, not empty: a kind may read every signal (a square-root form's dense row
+        # multiplies the later levels' signals, still unset, by zero)
+        if scratch:
+            Y, AUX = self.scratch(Y_TAG, (self.n_sig, b)), self.scratch(AUX_TAG, (self.n_sig, b))
+            Y.fill(0.0)
+            AUX.fill(0.0)
+        else:
+            Y, AUX = np.zeros((self.n_sig, b)), np.zeros((self.n_sig, b))
+        Y[ONE] = 1.0
+        Y[self.int_sig] = x.T
+        y, aux = Y.T, AUX.T
         for L, u in enumerate(self.lin):
             if u is not None:
-                y[:, self.lin_idx[L]] = u.apply(y, part.lin[L])
+                Y[self.lin_idx[L]] = u.apply(Y, part.lin[L], self.scratch)
             for g in part.groups[L]:
                 g.evaluate(y, aux, part, True)
-        return y, aux
+        return Y, AUX
+
+    def signals(self, x, part):
+        """Outputs y and raw nonlinear outputs aux (rows, n_sig) at states x (rows, n_int)."""
+        Y, AUX = self._signals(x, part)
+        return Y.T, AUX.T
 
     def deriv(self, x, part):
-        y, aux = self.signals(x, part)
-        rd = self.D.apply(y, part.D)
-        return rd * part.opmask, y, aux, rd
+        """(derivatives, y, aux, raw integrator inputs), as Circuit.deriv, per row."""
+        Y, AUX = self._signals(x, part)
+        RD = self.D.apply(Y, part.D)
+        return RD.T * part.opmask, Y.T, AUX.T, RD.T
+
+    def rates(self, x, part):
+        """The derivatives alone (a stage of a step): the signals in scratch arrays."""
+        Y, _ = self._signals(x, part, scratch=True)
+        return self.D.apply(Y, part.D, self.scratch).T * part.opmask
 
     def surface_values(self, y, aux, rd, part):
-        ext = np.concatenate((y, aux, rd), axis=-1)
-        return self.S.apply(ext, part.S) + np.where(part.bits, part.off1, part.off0)
+        n, b = self.n_sig, y.shape[0]
+        ext = self.scratch(EXT_TAG, (2 * n + self.n_int, b))
+        ext[:n], ext[n:2 * n], ext[2 * n:] = y.T, aux.T, rd.T
+        return self.S.apply(ext, part.S, self.scratch).T + np.where(part.bits, part.off1,
+                                                                     part.off0)
+
+    def surfaces_at(self, x, part):
+        """The surface values at states x (rows, n_int), nothing else kept."""
+        Y, AUX = self._signals(x, part, scratch=True)
+        RD = self.D.apply(Y, part.D, self.scratch)
+        return self.surface_values(Y.T, AUX.T, RD.T, part)
 
     def margins(self, y, part, check_sqrt):
         """(values, margins, [(element id, FAULT)]) of every domain check, (rows, n_dom);

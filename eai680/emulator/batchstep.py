@@ -11,6 +11,16 @@ that variant's own interpolant (the searches run over all (variant, surface) pai
 once). So each variant takes the steps its single run would take, and its results agree
 with that run within the solver's tolerance.
 
+A search costs about 45 evaluations (a regula falsi to 1e-13 of the step), whatever the
+number of variants in it. Done at once, every variant's every event would cost the whole
+batch those evaluations in its own iteration, and their number would grow with the
+variants. So an accepted step that needs a search (a surface off its bit, a failed
+domain check, an overload threshold crossed, an overloaded amplifier peaking inside the
+step) waits: its variant stops stepping (it keeps its own clock, so nothing it computes
+changes) until SEARCH_WAIT iterations have passed or nothing else steps, and then the
+searches of all waiting steps run together (``_flush``). A step with nothing to search
+is finished at once (``_quiet``).
+
 Why not one shared step with per-variant error control: the variants' events fall at
 different instants (a comparator of one variant flips while another's does not), and a
 shared step would have to stop at every event of every variant, so 1000 variants with a
@@ -21,6 +31,9 @@ non-finite output) or halts at an overload stops there and is reported; the othe
 """
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
+import sys
 import time
 from dataclasses import dataclass
 
@@ -34,6 +47,30 @@ from .solver import (EVENT_XTOL, GOLDEN, MAX_EVENT_CASCADE, MAX_STEP_SAMPLES,
 
 _AM = [np.array(a) for a in dopri.A]
 LOCATE_ITERATIONS = 200   # as the single run's regula falsi
+SEARCH_WAIT = 16          # iterations a step that needs a search may wait for others'
+ACTIVE_FILL = 0.9         # an iteration's Part is gathered anew when fewer rows step
+HEAP_KEEP = 64 << 20       # bytes of freed heap the C allocator keeps (see _keep_heap)
+HEAP_MMAP = 16 << 20       # blocks below this come from the heap, not fresh mappings
+
+
+def _keep_heap():
+    """Ask glibc's allocator to keep freed memory (once per process, Linux only).
+
+    A batch's arrays are a few hundred kB each (variants x signals); by default glibc
+    hands such blocks back to the system as soon as they are freed, and every new
+    temporary is then page-faulted in again, which costs several times the arithmetic
+    on it (5-8x measured on (1000, 64) arrays). Elsewhere this is a no-op."""
+    if getattr(_keep_heap, "done", False) or not sys.platform.startswith("linux"):
+        return
+    _keep_heap.done = True
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c"))
+        mallopt = libc.mallopt
+    except (OSError, AttributeError, TypeError):
+        return
+    M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
+    mallopt(M_TRIM_THRESHOLD, HEAP_KEEP)
+    mallopt(M_MMAP_THRESHOLD, HEAP_MMAP)
 
 
 @dataclass
@@ -147,6 +184,9 @@ class BatchStepper:
         self.n_events = np.zeros(B, dtype=int)
         self.nfev = np.ones(B, dtype=int)
         self._cached = None
+        self.waiting = np.zeros(B, dtype=bool)    # an accepted step waits for its search
+        self._pending = []                        # [(iteration, step arrays)]
+        self.n_iter = 0
         for v in range(B):
             if not np.isfinite(y0[v]).all():
                 self._fail(v, 0.0, self.names[int(np.argmax(~np.isfinite(y0[v])))],
@@ -188,23 +228,26 @@ class BatchStepper:
     def _sig_at(self, part, x, h, K, theta):
         return self.bc.signals(_dense(x, h, K, theta), part)[0]
 
-    def _part(self, g):
-        """The Part of the variants g: the whole batch without copies, else gathered; the
-        last one is kept while it is valid (the main stages of consecutive iterations)."""
-        if len(g) == self.B:
-            key = None
-        else:
-            key = g.tobytes()
+    def _active(self, r):
+        """The variants an iteration computes and their Part: the last set is kept while
+        it is not stale, holds every variant r that steps now and r is most of it (rows
+        of a finished or waiting variant are computed and ignored: cheaper than
+        gathering a new Part at every change)."""
         c = self._cached
-        if c is not None and c[0] == key and c[1].version == self.bc.version:
-            return c[1]
-        part = self.bc.part(None if key is None else g)
-        self._cached = (key, part)
-        return part
+        if c is not None and c[2].version == self.bc.version and c[1][r].all() \
+                and len(r) >= ACTIVE_FILL * len(c[0]):
+            return c[0], c[2]
+        part = self.bc.part(None if len(r) == self.B else r)
+        mask = np.zeros(self.B, dtype=bool)
+        mask[r] = True
+        self._cached = (r, mask, part)
+        return r, part
 
     # ----------------------------------------------------------------- loop
     def run(self):
         bc, B = self.bc, self.B
+        if B > 1:
+            _keep_heap()
         h = np.minimum(np.minimum(self.max_step, self.sT), self.T_end)
         if bc.n_int:
             with np.errstate(all="ignore"):
@@ -216,10 +259,15 @@ class BatchStepper:
         with np.errstate(all="ignore"):
             while True:
                 self.done |= self.T >= self.T_end * (1 - 1e-15)
-                r = np.flatnonzero(~self.done)
+                r = np.flatnonzero(~self.done & ~self.waiting)
+                if self._pending and (not len(r) or self.n_iter - self._pending[0][0]
+                                      >= SEARCH_WAIT):
+                    self._flush()
+                    continue
                 if not len(r):
                     break
                 self._iteration(r)
+                self.n_iter += 1
                 if self.progress is not None and time.monotonic() - shown > 0.2:
                     shown = time.monotonic()
                     frac = np.where(self.done, 1.0, np.minimum(self.T / self.T_end, 1.0))
@@ -227,36 +275,38 @@ class BatchStepper:
         return [self._result(v) for v in range(B)]
 
     def _iteration(self, r):
+        """One attempted step of every variant r (computed over the active set A)."""
         bc = self.bc
         n = bc.n_int
-        P = self._part(r)
-        x, T = self.x[r], self.T[r]
-        over_steps = (self.steps[r] + self.rejected[r]) > self.max_steps[r]
-        for v in r[over_steps]:
+        A, P = self._active(r)
+        live = ~self.done[A] & ~self.waiting[A]
+        x, T = self.x[A], self.T[A]
+        over_steps = live & ((self.steps[A] + self.rejected[A]) > self.max_steps[A])
+        for v in A[over_steps]:
             self._fail(v, float(self.T[v]), "solver", f"more than {self.max_steps[v]:g} steps "
                        "(machine setting max_steps); is the circuit unstable or the tolerance "
                        "too tight?")
-        h = np.minimum(np.minimum(self.h[r], self.max_step[r]), self.T_end[r] - T)
-        K = np.empty((7, len(r), n))
+        h = np.minimum(np.minimum(self.h[A], self.max_step[A]), self.T_end[A] - T)
+        K = np.empty((7, len(A), n))
         K2 = K.reshape(7, -1)           # the stages as rows: one matrix product per combination
         hb = h[:, None]
-        K[0] = self.f0[r]
+        K[0] = self.f0[A]
         for i in range(1, 6):
-            K[i] = bc.deriv(x + hb * (_AM[i] @ K2[:i]).reshape(x.shape), P)[0]
+            K[i] = bc.rates(x + hb * (_AM[i] @ K2[:i]).reshape(x.shape), P)
         x1 = x + hb * (dopri.B[:6] @ K2[:6]).reshape(x.shape)
         f1, y1, aux1, rd1 = bc.deriv(x1, P)
         K[6] = f1
         self.nfev[r] += 6
         if n:
-            scale = self.atol[r, None] + self.rtol[r, None] * np.maximum(np.abs(x), np.abs(x1))
+            scale = self.atol[A, None] + self.rtol[A, None] * np.maximum(np.abs(x), np.abs(x1))
             err = np.sqrt(np.mean((hb * (dopri.E @ K2).reshape(x.shape) / scale) ** 2, axis=1))
         else:
-            err = np.zeros(len(r))
+            err = np.zeros(len(A))
         fin = np.isfinite(err)
-        ok = fin & (err <= 1.0) & ~over_steps
-        bad = ~ok & ~over_steps
+        ok = live & fin & (err <= 1.0) & ~over_steps
+        bad = live & ~ok & ~over_steps
         if bad.any():
-            rb = r[bad]
+            rb = A[bad]
             self.rejected[rb] += 1
             fac = np.where(fin[bad], np.maximum(SHRINK_MIN, SAFETY * err[bad] ** -ORDER_EXP),
                            SHRINK_MIN)
@@ -267,19 +317,77 @@ class BatchStepper:
                 who = self.names[int(np.argmax(nonfin))] if nonfin.any() else "solver"
                 self._fail(v, float(T[row]), who, "step size underflow: the circuit cannot be "
                            "integrated here")
-        q = np.flatnonzero(ok)
-        if len(q):
-            Pg = P if len(q) == len(r) else self.bc.part(r[q])
-            self._accepted(Pg, r[q], x[q], T[q], h[q], K[:, q], x1[q], f1[q], y1[q], aux1[q],
-                           rd1[q], err[q])
+        if ok.any():
+            self._accepted(P, A, ok, x, T, h, K, x1, f1, y1, aux1, rd1, err)
 
-    def _accepted(self, Pg, g, x, T, h, K, x1, f1, y1, aux1, rd1, err):
+    def _accepted(self, P, A, ok, x, T, h, K, x1, f1, y1, aux1, rd1, err):
+        """Finish the accepted steps (rows ok of the active set A): those with nothing to
+        search (no surface crossed, no domain check failed, no overload threshold
+        crossed, no overloaded peak inside the step) at once; the others wait (see
+        _flush). The midpoint and the checks are computed for every row of A."""
         bc = self.bc
-        self.steps[g] += 1
         h_next = h * np.where(err == 0, GROW_MAX, np.minimum(
             GROW_MAX, np.maximum(SHRINK_MIN, SAFETY * np.where(err > 0, err, 1.0) ** -ORDER_EXP)))
-        _, ym, auxm, rdm = bc.deriv(_dense(x, h, K, np.full(len(g), 0.5)), Pg)
+        _, ym, auxm, rdm = bc.deriv(_dense(x, h, K, np.full(len(A), 0.5)), P)
+        need = self._needs_search(P, A, ym, auxm, rdm, y1, aux1, rd1)
+        g = A[ok]
+        self.steps[g] += 1
         self.nfev[g] += 1
+        w = np.flatnonzero(ok & need)
+        if len(w):
+            step = (A, x, T, h, K, x1, f1, y1, aux1, rd1, h_next, ym, auxm, rdm)
+            self._pending.append((self.n_iter, [a[:, w] if a is K else a[w] for a in step]))
+            self.waiting[A[w]] = True
+        q = np.flatnonzero(ok & ~need)
+        if len(q):
+            self._quiet(A[q], x[q], T[q], h[q], K[:, q], x1[q], f1[q], y1[q], h_next[q], ym[q])
+
+    def _needs_search(self, Pg, g, ym, auxm, rdm, y1, aux1, rd1):
+        """Per variant of g, whether its accepted step needs a search: a surface off its
+        bit, a failed domain check, an overload threshold crossed or an overloaded
+        amplifier peaking inside the step (the conditions _finish searches for)."""
+        bc = self.bc
+        need = np.zeros(len(g), dtype=bool)
+        if bc.n_surf:
+            bits = bc.bits[g]
+            for y, aux, rd in ((ym, auxm, rdm), (y1, aux1, rd1)):
+                sv = bc.surface_values(y, aux, rd, Pg)
+                need |= np.where(bits, sv < 0, sv > 0).any(axis=1)
+        for y in (ym, y1):
+            need |= self._violation(y, g, Pg) >= 0
+        amps = self.amps
+        if len(amps):
+            thr = self.thr[g][:, None]
+            a, b, c = np.abs(self.y_prev[g][:, amps]), np.abs(ym[:, amps]), np.abs(y1[:, amps])
+            om, o1 = b > thr, c > thr
+            need |= ((om != self.over[g]) | (o1 != om) | ((b > a) & (b >= c) & om)).any(axis=1)
+        return need
+
+    def _quiet(self, g, x, T, h, K, x1, f1, y1, h_next, ym):
+        """An accepted step with nothing to search: peaks, samples, the new state."""
+        self.peaks[g] = np.maximum(self.peaks[g], np.maximum(np.abs(ym), np.abs(y1)))
+        T1 = T + h
+        self._samples(g, x, T, h, K, T1, y1)
+        self.T[g], self.x[g], self.f0[g] = T1, x1, f1
+        self.y_prev[g], self.y_last[g] = y1, y1
+        self.h[g] = h_next
+
+    def _flush(self):
+        """Finish every waiting step at once: the searches of all of them share each
+        evaluation. A variant that waits does not step meanwhile (it keeps its own
+        clock), so what it computes is what it would have computed at once."""
+        steps = [st for _, st in self._pending]
+        self._pending = []
+        cat = [np.concatenate([st[i] for st in steps], axis=1 if i == 4 else 0)
+               for i in range(len(steps[0]))]
+        self.waiting[cat[0]] = False
+        self._finish(self.bc.part(cat[0]), *cat)
+
+    def _finish(self, Pg, g, x, T, h, K, x1, f1, y1, aux1, rd1, h_next, ym, auxm, rdm):
+        """An accepted step with its searches: surface crossings located (the step cut
+        there and the bits flipped), domain faults, overload crossings and halts, peaks
+        refined inside the step; then samples and the new state."""
+        bc = self.bc
         th = self._locate_surfaces(Pg, g, x, h, K, ym, auxm, rdm, y1, aux1, rd1)
         crossed = np.isfinite(th)
         th = np.where(crossed, th, 1.0)
@@ -346,8 +454,7 @@ class BatchStepper:
 
         def gval(u):
             xs = _dense(x[p], h[p], K[:, p], lo[p] + u * (hi[p] - lo[p]))
-            _, ys, auxs, rds = bc.deriv(xs, Pp)
-            return bc.surface_values(ys, auxs, rds, Pp)[np.arange(len(p)), s]
+            return bc.surfaces_at(xs, Pp)[np.arange(len(p)), s]
 
         th = lo[p] + _locate(gval, old, len(p)) * (hi[p] - lo[p])
         np.fmin.at(out, p, th)
@@ -537,10 +644,14 @@ class BatchStepper:
             rr = rows[inner]
             Y[inner] = self._sig_at(self.bc.part(g[rr]), x[rr], h[rr], K[:, rr],
                                     (Ts[inner] - T[rr]) / h[rr])
-        # rows are grouped by variant (rows is sorted): one maximum per variant
-        first = np.flatnonzero(np.r_[True, rows[1:] != rows[:-1]])
-        gv = g[rows[first]]
-        self.peaks[gv] = np.maximum(self.peaks[gv], np.maximum.reduceat(np.abs(Y), first, axis=0))
+        # the j-th sample of each step: at most one row per variant (reduceat across rows
+        # is slow)
+        rank = np.arange(len(rows)) - start[rows]
+        aY = np.abs(Y)
+        for j in range(int(rank.max()) + 1):
+            at = rank == j
+            gv = v[at]
+            self.peaks[gv] = np.maximum(self.peaks[gv], aY[at])
         if self.keep:
             self.Ybuf[self.off[v] + ks] = Y
         self.k_next[g] = np.maximum(k0, k1)
