@@ -358,14 +358,18 @@ class BatchStepper:
         amps = self.amps
         if len(amps):
             thr = self.thr[g][:, None]
-            a, b, c = np.abs(self.y_prev[g][:, amps]), np.abs(ym[:, amps]), np.abs(y1[:, amps])
+            a = np.abs(self.y_prev[np.ix_(g, amps)])
+            b, c = np.abs(ym[:, amps]), np.abs(y1[:, amps])
             om, o1 = b > thr, c > thr
             need |= ((om != self.over[g]) | (o1 != om) | ((b > a) & (b >= c) & om)).any(axis=1)
         return need
 
     def _quiet(self, g, x, T, h, K, x1, f1, y1, h_next, ym):
         """An accepted step with nothing to search: peaks, samples, the new state."""
-        self.peaks[g] = np.maximum(self.peaks[g], np.maximum(np.abs(ym), np.abs(y1)))
+        top = np.abs(ym)
+        np.maximum(top, np.abs(y1), out=top)
+        np.maximum(top, self.peaks[g], out=top)
+        self.peaks[g] = top
         T1 = T + h
         self._samples(g, x, T, h, K, T1, y1)
         self.T[g], self.x[g], self.f0[g] = T1, x1, f1
@@ -636,23 +640,24 @@ class BatchStepper:
         v = g[rows]
         Ts = np.where(ks < self.n_grid[v], ks * self.sT[v], self.T_end[v])
         at_end = np.abs(Ts - T1[rows]) <= 1e-14 * np.maximum(1.0, T1[rows])
-        Y = np.empty((len(rows), self.bc.n_sig))
-        if at_end.any():
-            Y[at_end] = y1[rows[at_end]]
         inner = np.flatnonzero(~at_end)
         if len(inner):
             rr = rows[inner]
-            Y[inner] = self._sig_at(self.bc.part(g[rr]), x[rr], h[rr], K[:, rr],
-                                    (Ts[inner] - T[rr]) / h[rr])
-        # the j-th sample of each step: at most one row per variant (reduceat across rows
-        # is slow)
-        rank = np.arange(len(rows)) - start[rows]
-        aY = np.abs(Y)
-        for j in range(int(rank.max()) + 1):
-            at = rank == j
-            gv = v[at]
-            self.peaks[gv] = np.maximum(self.peaks[gv], aY[at])
+            Yi = self._sig_at(self.bc.part(g[rr]), x[rr], h[rr], K[:, rr],
+                              (Ts[inner] - T[rr]) / h[rr])
+            # a sample at the step's end is y1, already in the peaks; the inner ones by
+            # their rank in the step, so each variant appears once per update
+            rank = (np.arange(len(rows)) - start[rows])[inner]
+            aY = np.abs(Yi)
+            for j in range(int(rank.max()) + 1):
+                at = rank == j
+                gv = v[inner[at]]
+                self.peaks[gv] = np.maximum(self.peaks[gv], aY[at])
         if self.keep:
+            Y = np.empty((len(rows), self.bc.n_sig))
+            Y[at_end] = y1[rows[at_end]]
+            if len(inner):
+                Y[inner] = Yi
             self.Ybuf[self.off[v] + ks] = Y
         self.k_next[g] = np.maximum(k0, k1)
 
