@@ -43,7 +43,7 @@ def structure(model, circ):
             tuple(el.id for el in model.integrators), model.amplifiers.tobytes(),
             model.values.machine["clip"], tuple(groups))
 
-MAX_SCRATCH = 64          # scratch arrays kept (by owner and shape) before starting afresh
+SCRATCH_BYTES = 256 << 20  # scratch arrays kept (by owner and shape) before starting afresh
 Y_TAG, AUX_TAG, EXT_TAG = "y", "aux", "ext"   # owners of the evaluation's scratch arrays
 
 
@@ -186,6 +186,7 @@ class BatchCircuit:
                 self._point(g, self.group_block, self._group_layout.get(id(g), ()))
         self.version = 0          # counts set_bits: a Part of an older version is stale
         self._work = {}           # scratch arrays by (owner, shape)
+        self._work_bytes = 0
 
     @staticmethod
     def _point(g, block, layout):
@@ -243,9 +244,12 @@ class BatchCircuit:
         key = (id(owner), shape)
         a = self._work.get(key)
         if a is None:
-            if len(self._work) >= MAX_SCRATCH:
+            a = np.empty(shape)
+            if self._work_bytes + a.nbytes > SCRATCH_BYTES:
                 self._work.clear()
-            a = self._work[key] = np.empty(shape)
+                self._work_bytes = 0
+            self._work[key] = a
+            self._work_bytes += a.nbytes
         return a
 
     def _signals(self, x, part, scratch=False):
