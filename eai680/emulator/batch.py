@@ -108,7 +108,7 @@ class Union:
         if work is None:
             prod = coef * vals[self.src]
         else:
-            prod = np.take(vals, self.src, axis=0, out=work(self, (len(self.src), vals.shape[1])))
+            prod = vals.take(self.src, 0, work(self, (len(self.src), vals.shape[1])))
             np.multiply(coef, prod, out=prod)
         out = prod[:self.n_rows]
         for sl, rows in self.layers:
