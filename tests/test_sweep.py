@@ -86,6 +86,43 @@ def test_copying_patch_variants_equal_single_runs(patches_dir):
     assert sw.status[0] == "overload" and sw.status[2] == "ok"
 
 
+# The no-load case's square-root chains: |P_L| (A051) -> -sqrt (A052) -> its sign (A053,
+# S053) -> the hole flow Q_h (P050, A050) -> its pot into P_L's integrator (P026); and the
+# valve's gamma2 (A033, switched at P_L's sign) -> sqrt (A034, M02) -> gamma1 (P041, A041)
+SQRT_CHAIN = ("A052", "A053", "S053", "P050", "A050", "P026",
+              "A033", "A034", "M02", "P041", "A041")
+SQRT_TOL_MU = 1e-4   # the chains' rounding sensitivity: P_L sits within ~1e-9 MU of 0,
+                     # where sqrt moves ~3e-5 MU for a 1e-9 change; a single run with P_s
+                     # moved by 1e-11 of itself moves the first chain 2.7e-5 MU (P_L 4e-8 MU),
+                     # and gamma2 peaks at a sign switch of P_L, whose instant moves with it
+
+
+def test_no_load_variants_keep_the_single_runs_dips(patches_dir):
+    """noload-ramp: P_L slides along 0 under the sqrt|P_L| hole flow, and the interpolant
+    keeps dipping across P_L = 0 while the field pushes it back. The batch must treat
+    those dips as the single run does (the step's error, bits kept): it used to locate
+    each as two events (254 and 525 events against the single runs' 20). The signals
+    outside the square-root chain (P_L, Y_c, ...) agree within TOL_MU; the chain, whose
+    step sequences part by rounding, within SQRT_TOL_MU; the events are the single
+    run's, except where a parted step sequence adds a flip and its flip back (a few)."""
+    patch = str(patches_dir / "copying_system.patch")
+    sw = eai680.sweep(patch, case="noload-ramp", vary={"P_s": [900, 1000]}, traces=True)
+    for v, ps in enumerate((900, 1000)):
+        single = eai680.run(patch, case="noload-ramp", set={"P_s": ps})
+        batch, model = sw.runs[v], single.model
+        assert batch.stats["events"] <= single.result.stats["events"] + 10
+        assert batch.stats["dips"] > 50 and single.result.stats["dips"] > 50
+        chain = np.isin(model.signals, SQRT_CHAIN)
+        assert_allclose(batch.T, single.T, rtol=0, atol=1e-12)
+        for cols, tol in ((~chain, TOL_MU), (chain, SQRT_TOL_MU)):
+            assert_allclose(batch.Y[:, cols], single.result.Y[:, cols], rtol=0, atol=tol)
+            assert_allclose(batch.peaks[cols], single.result.peaks[cols], rtol=0, atol=tol)
+        for lab, sig, f in model.label_columns():
+            tol = (SQRT_TOL_MU if chain[sig] else TOL_MU) * abs(f)
+            assert abs(sw.final(lab)[v] - f * single.result.Y[-1, sig]) <= tol
+            assert abs(sw.peak(lab)[v] - abs(f) * single.result.peaks[sig]) <= tol
+
+
 def test_a_faulting_variant_does_not_stop_the_others(write_patch):
     path = write_patch(SQRT_RAMP)
     sw = eai680.sweep(path, vary={"c": [0.5, 0.7, 1.5, 0.3]}, traces=True)

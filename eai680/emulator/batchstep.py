@@ -42,8 +42,9 @@ import numpy as np
 from ..errors import RunFault
 from . import dopri
 from .dopri import GROW_MAX, ORDER_EXP, SAFETY, SHRINK_MIN
-from .solver import (EVENT_XTOL, GOLDEN, MAX_EVENT_CASCADE, MAX_STEP_SAMPLES,
-                     PEAK_ITERATIONS, Overload, RunResult)
+from .sliding import pushes_back_rows
+from .solver import (DIP_MIN_THETA, DIP_XTOL, EVENT_XTOL, GOLDEN, MAX_EVENT_CASCADE,
+                     MAX_STEP_SAMPLES, PEAK_ITERATIONS, Overload, RunResult)
 
 _AM = [np.array(a) for a in dopri.A]
 LOCATE_ITERATIONS = 200   # as the single run's regula falsi
@@ -105,11 +106,27 @@ def _dense(x0, h, K, theta):
 def _locate(fun, old, n):
     """Vectorised Illinois regula falsi of solver._locate over n independent searches:
     where fun (theta per search -> value per search) leaves the side of its bit."""
+    return _bracket(fun, old, n)[1]
+
+
+def _bracket(fun, old, n, early=None, asks=None):
+    """(a, b) per search, as solver._bracket: the last point found on the old side and
+    the first on the new. ``early(k, a, b)``, if given, is asked once for each search k
+    of the mask ``asks``, when its bracket first narrows to DIP_XTOL, and returns the
+    searches to end there (a boolean mask over all n); the others go on exactly as
+    without it."""
     a, b = np.zeros(n), np.ones(n)
     fa, fb = fun(a), fun(b)
     side = np.zeros(n, dtype=int)
+    ended = np.zeros(n, dtype=bool)
+    asks = np.zeros(n, dtype=bool) if early is None else asks.copy()
     for _ in range(LOCATE_ITERATIONS):
-        live = (b - a) > EVENT_XTOL
+        ask = asks & ~ended & (b - a <= DIP_XTOL)
+        if ask.any():
+            k = np.flatnonzero(ask)
+            ended |= early(k, a[k], b[k])
+            asks[k] = False
+        live = ((b - a) > EVENT_XTOL) & ~ended
         if not live.any():
             break
         m = 0.5 * (a + b)
@@ -125,7 +142,7 @@ def _locate(fun, old, n):
         b, fb = np.where(to_b, m, b), np.where(to_b, fm, fb)
         a, fa = np.where(to_a, m, a), np.where(to_a, fm, fa)
         side = np.where(to_b, 1, np.where(to_a, -1, side))
-    return b
+    return a, b
 
 
 class BatchStepper:
@@ -182,6 +199,7 @@ class BatchStepper:
         self.steps = np.zeros(B, dtype=int)
         self.rejected = np.zeros(B, dtype=int)
         self.n_events = np.zeros(B, dtype=int)
+        self.dips = np.zeros(B, dtype=int)
         self.nfev = np.ones(B, dtype=int)
         self._cached = None
         self.waiting = np.zeros(B, dtype=bool)    # an accepted step waits for its search
@@ -392,11 +410,12 @@ class BatchStepper:
         there and the bits flipped), domain faults, overload crossings and halts, peaks
         refined inside the step; then samples and the new state."""
         bc = self.bc
-        th = self._locate_surfaces(Pg, g, x, h, K, ym, auxm, rdm, y1, aux1, rd1)
-        crossed = np.isfinite(th)
-        th = np.where(crossed, th, 1.0)
+        th, dip = self._locate_surfaces(Pg, g, x, h, K, ym, auxm, rdm, y1, aux1, rd1)
+        self.dips[g[dip]] += 1
+        crossed = np.isfinite(th) & ~dip        # a dip ends the step before it, bits kept
+        th = np.where(np.isfinite(th), th, 1.0)
         tm = 0.5 * th
-        c = np.flatnonzero(crossed)
+        c = np.flatnonzero(crossed | dip)
         if len(c):
             x1, f1, y1, ym = x1.copy(), f1.copy(), y1.copy(), ym.copy()
             x1[c] = _dense(x[c], h[c], K[:, c], th[c])
@@ -438,12 +457,16 @@ class BatchStepper:
 
     # ------------------------------------------------------------- surfaces
     def _locate_surfaces(self, Pg, g, x, h, K, ym, auxm, rdm, y1, aux1, rd1):
-        """Per variant, the earliest theta at which a surface disagrees with its bit
-        (nan where none does), searched as solver._Stepper._locate_surfaces does."""
+        """Per variant, the earliest theta at which a surface disagrees with its bit (nan
+        where none does) and whether it is only a dip; searched as
+        solver._Stepper._locate_surfaces does: the first surface across (the lowest
+        index) is asked once bracketed to DIP_XTOL whether it dips (``_dips``), and a
+        dip ends the variant's step at the last point before it, bits kept."""
         bc = self.bc
         out = np.full(len(g), np.nan)
+        dip = np.zeros(len(g), dtype=bool)
         if not bc.n_surf:
-            return out
+            return out, dip
         bits = bc.bits[g]
         sm, s1 = bc.surface_values(ym, auxm, rdm, Pg), bc.surface_values(y1, aux1, rd1, Pg)
         crm, cr1 = np.where(bits, sm < 0, sm > 0), np.where(bits, s1 < 0, s1 > 0)
@@ -452,17 +475,54 @@ class BatchStepper:
         lo, hi = np.where(mid, 0.0, 0.5), np.where(mid, 0.5, 1.0)
         p, s = np.nonzero(cr)
         if not len(p):
-            return out
+            return out, dip
         old = bits[p, s]
         Pp = bc.part(g[p])
+        first = np.r_[True, p[1:] != p[:-1]]      # (row-major: each row's lowest surface)
+
+        def theta(k, u):
+            return lo[p[k]] + u * (hi[p[k]] - lo[p[k]])
 
         def gval(u):
-            xs = _dense(x[p], h[p], K[:, p], lo[p] + u * (hi[p] - lo[p]))
+            xs = _dense(x[p], h[p], K[:, p], theta(slice(None), u))
             return bc.surfaces_at(xs, Pp)[np.arange(len(p)), s]
 
-        th = lo[p] + _locate(gval, old, len(p)) * (hi[p] - lo[p])
+        def early(k, ua, ub):
+            r = p[k]
+            dip[r] = self._dips(g[r], x[r], h[r], K[:, r], theta(k, ua), theta(k, ub))
+            out[r] = np.where(dip[r], theta(k, ua), out[r])
+            return dip[p]
+
+        ua, ub = _bracket(gval, old, len(p), early, first)
+        th = np.where(dip[p], np.nan, theta(slice(None), ub))
         np.fmin.at(out, p, th)
-        return out
+        return out, dip
+
+    def _dips(self, g, x, h, K, t_old, t_new):
+        """solver._Stepper._dip for the variants g, whose interpolants crossed between
+        t_old and t_new: nothing across at t_old (no earlier crossing), the step past
+        DIP_MIN_THETA, and the latched field at t_new pushing every surface across
+        there back (sliding.pushes_back_rows, one evaluation for all of them)."""
+        bc = self.bc
+        dip = np.zeros(len(g), dtype=bool)
+        if not bc.n_int:
+            return dip
+        P = bc.part(g)
+        bits = bc.bits[g]
+        s_old = bc.surfaces_at(_dense(x, h, K, t_old), P)
+        x_new = _dense(x, h, K, t_new)
+        f, y, aux, rd = bc.deriv(x_new, P)
+        s_new = bc.surface_values(y, aux, rd, P)
+        across = np.where(bits, s_new < 0, s_new > 0)
+        c = np.flatnonzero(~np.where(bits, s_old < 0, s_old > 0).any(axis=1)
+                           & (t_old >= DIP_MIN_THETA))
+        if len(c):
+            P2 = bc.part(np.r_[g[c], g[c]])
+            dip[c] = pushes_back_rows(lambda X: bc.surfaces_at(X, P2), x_new[c], f[c],
+                                      bits[c], across[c])
+        self.nfev[g] += 2
+        self.nfev[g[c]] += 2
+        return dip
 
     def _flip(self, e):
         """Flip every bit its surface disagrees with at the current instant, repeatedly
@@ -677,7 +737,8 @@ class BatchStepper:
                                       float(self.time_over[v, j] / ts)))
         overloads.sort(key=lambda o: o.first_T)
         stats = {"steps": int(self.steps[v]), "rejected": int(self.rejected[v]),
-                 "events": int(self.n_events[v]), "rhs_evaluations": int(self.nfev[v])}
+                 "events": int(self.n_events[v]), "dips": int(self.dips[v]),
+                 "rhs_evaluations": int(self.nfev[v])}
         run = VariantRun(model, self.peaks[v].copy(), self.y_last[v].copy(), overloads,
                          self.events[v], stats, self.halted[v], self.fault[v])
         if self.keep:

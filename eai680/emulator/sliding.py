@@ -80,15 +80,28 @@ def pushes_back(circ, x, f, bits, which):
     trajectory cannot cross there, whatever the other side does, so an interpolant
     that dips across has only its own error on the far side (an explicit step
     overshooting a stiff pull onto the surface, such as the infinite slope of sqrt|g|
-    at 0). dg/dT by central differences along f (one batched evaluation)."""
-    size = float(np.max(np.abs(f), initial=0.0))
-    if not size > 0:
-        return False
-    d = SLIDE_DIFF * max(1.0, float(np.max(np.abs(x)))) / size
-    _, y, aux, rd = circ.deriv(np.stack((x + d * f, x - d * f)))
-    g = circ.surface_values(y, aux, rd)[:, which]
-    rate = (g[0] - g[1]) / (2 * d)
-    return bool(np.all(np.where(bits[which], rate, -rate) > 0))
+    at 0). One row of ``pushes_back_rows``."""
+    def surfaces(X):
+        _, y, aux, rd = circ.deriv(X)
+        return circ.surface_values(y, aux, rd)
+
+    return bool(pushes_back_rows(surfaces, x[None], f[None], bits[None], which[None])[0])
+
+
+def pushes_back_rows(surfaces, x, f, bits, which):
+    """``pushes_back`` for each row of x and f (rows, integrators), bits and which
+    (rows, surfaces): dg/dT by central differences along f, the 2 * rows displaced
+    states (x + d f, then x - d f) evaluated in one call, ``surfaces(X)`` giving the
+    surface values (2 * rows, surfaces) of the rows' latched circuits (the single run's
+    circuit, or a sweep's variants twice over)."""
+    size = np.max(np.abs(f), axis=-1, initial=0.0)
+    moving = size > 0
+    d = (SLIDE_DIFF * np.maximum(1.0, np.max(np.abs(x), axis=-1, initial=0.0))
+         / np.where(moving, size, 1.0))[:, None]
+    g = surfaces(np.concatenate((x + d * f, x - d * f)))
+    n = len(x)
+    rate = (g[:n] - g[n:]) / (2 * d)
+    return moving & np.all(~which | (np.where(bits, rate, -rate) > 0), axis=-1)
 
 
 class Sliding:
