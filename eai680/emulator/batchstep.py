@@ -493,7 +493,7 @@ class BatchStepper:
             out[r] = np.where(dip[r], theta(k, ua), out[r])
             return dip[p]
 
-        ua, ub = _bracket(gval, old, len(p), early, first)
+        ub = _bracket(gval, old, len(p), early, first)[1]
         th = np.where(dip[p], np.nan, theta(slice(None), ub))
         np.fmin.at(out, p, th)
         return out, dip
