@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import subprocess
 import sys
@@ -42,6 +43,7 @@ def main(argv=None) -> int:
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("trees", nargs="+")
     a = ap.parse_args(argv)
+    a.trees = [os.path.abspath(t) for t in a.trees]
     times = {t: [] for t in a.trees}
     for r in range(a.rounds):
         for t in (a.trees if r % 2 == 0 else a.trees[::-1]):
