@@ -128,7 +128,7 @@ def _table(path, what, columns):
 def _read_run(rd, rp):
     """run.csv (name, value, what), where the run wrote one; machine settings must be numbers."""
     for line, (name, value, *_) in _table(rp, "a run.csv written by 'eai680 run'", RUN_COLUMNS) or ():
-        if name.startswith(MACHINE_PREFIX) and not (_is_number(value) and math.isfinite(float(value))):
+        if name.startswith(MACHINE_PREFIX) and not _is_finite(value):
             raise UsageError(f"{rp}:{line}: {name}: expected a finite number, found {value!r}")
         if name == "set":
             rd.sets.append(value)
@@ -152,7 +152,13 @@ def _read_units(rd, up):
 
 
 def _is_number(v):
+    """Text that reads as a float (inf and nan included: trace columns may carry them)."""
     try:
-        return math.isfinite(float(v)) or True
+        float(v)
     except ValueError:
         return False
+    return True
+
+
+def _is_finite(v):
+    return _is_number(v) and math.isfinite(float(v))
