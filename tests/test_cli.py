@@ -482,3 +482,30 @@ def test_pots_verify_of_a_huge_sheet_says_it_is_too_large(cli, patches_dir, tmp_
     sheet.write_text("pot,setting\n" + "P001,0.5000\n" * 200_000)
     rc, _, err = cli("pots", patches_dir / "first_order_decay.patch", "--verify", sheet)
     assert (rc, err) == (2, f"error: {sheet}: larger than 2000000 bytes, not a CSV sheet\n")
+
+
+def test_ctrl_c_turned_into_an_import_error_still_exits_130(monkeypatch):
+    """A SIGINT while numpy's C code imports datetime reaches Python as numpy's
+    ImportError ("PyCapsule_Import could not import module datetime"), which printed a
+    traceback and exit 1 (seen once in CI, timing-dependent); an ImportError with no
+    Ctrl-C behind it is still raised."""
+    import signal
+
+    from eai680.tools import cli as cli_mod
+
+    def interrupted_import(argv):
+        try:
+            signal.raise_signal(signal.SIGINT)
+        except KeyboardInterrupt:
+            raise ImportError('PyCapsule_Import could not import module "datetime"') from None
+
+    monkeypatch.setattr(cli_mod, "_main", interrupted_import)
+    assert cli_mod.main(["check"]) == cli_mod.EXIT_INTERRUPTED
+
+    def broken_import(argv):
+        raise ImportError("no module named nothing")
+
+    monkeypatch.setattr(cli_mod, "_main", broken_import)
+    with pytest.raises(ImportError, match="nothing"):
+        cli_mod.main(["check"])
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler

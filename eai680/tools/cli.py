@@ -32,10 +32,33 @@ def build_parser():
 
 
 def main(argv=None) -> int:
+    """Run the command; a Ctrl-C at any moment exits 130 without a traceback. A Ctrl-C
+    that lands while a C extension imports a module of its own (numpy importing datetime)
+    surfaces as that extension's ImportError, not as KeyboardInterrupt: the SIGINT is
+    recorded, so such an ImportError is known for the interrupt it is."""
+    import signal
+
+    seen = []
+
+    def on_sigint(signum, frame):
+        seen.append(signum)
+        raise KeyboardInterrupt
+
+    try:
+        previous = signal.signal(signal.SIGINT, on_sigint)
+    except ValueError:          # not the main thread: leave the handler alone
+        previous = None
     try:
         return _main(argv)
     except KeyboardInterrupt:
         return EXIT_INTERRUPTED
+    except ImportError:
+        if seen:
+            return EXIT_INTERRUPTED
+        raise
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
 
 
 def _main(argv) -> int:
