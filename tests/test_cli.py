@@ -441,7 +441,9 @@ sys.exit(main(["check", sys.argv[1]]))
 def test_ctrl_c_at_any_moment_gives_no_traceback(patches_dir, delay):
     """SIGINT once the console script has imported its main (which imports nothing
     heavy: it prints "ready"): while the subcommands and numpy load, while the patch is
-    checked, or after."""
+    checked, or after. Once main has returned, Python's own handler is back and a SIGINT
+    ends the process the Unix way, killed by the signal (returncode -SIGINT, which a
+    shell reports as 130, like our exit code)."""
     proc = subprocess.Popen([sys.executable, "-c", _READY_THEN_CHECK,
                              str(patches_dir / "copying_system.patch")],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -449,7 +451,7 @@ def test_ctrl_c_at_any_moment_gives_no_traceback(patches_dir, delay):
     time.sleep(delay)
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=60)
-    assert err == "" and proc.returncode in (0, 130), (proc.returncode, err)
+    assert err == "" and proc.returncode in (0, 130, -signal.SIGINT), (proc.returncode, err)
 
 
 @pytest.mark.parametrize("data, reason", [
@@ -484,28 +486,57 @@ def test_pots_verify_of_a_huge_sheet_says_it_is_too_large(cli, patches_dir, tmp_
     assert (rc, err) == (2, f"error: {sheet}: larger than 2000000 bytes, not a CSV sheet\n")
 
 
-def test_ctrl_c_turned_into_an_import_error_still_exits_130(monkeypatch):
-    """A SIGINT while numpy's C code imports datetime reaches Python as numpy's
-    ImportError ("PyCapsule_Import could not import module datetime"), which printed a
-    traceback and exit 1 (seen once in CI, timing-dependent); an ImportError with no
-    Ctrl-C behind it is still raised."""
+def test_ctrl_c_swallowed_by_a_callback_is_delivered_again(monkeypatch, capsys):
+    """A SIGINT landing in a weakref callback (importlib's module lock has one) was only
+    printed, "Exception ignored ... KeyboardInterrupt", and the command went on to exit 0
+    (seen once in 400 interrupted start-ups). Now it is delivered to the main flow."""
+    import signal
+    import weakref
+
+    from eai680.tools import cli as cli_mod
+
+    class Thing:
+        pass
+
+    def swallowing(argv):
+        thing = Thing()
+        ref = weakref.ref(thing, lambda r: signal.raise_signal(signal.SIGINT))
+        del thing               # the callback runs here; what it raises is only reported
+        for _ in range(10_000_000):
+            pass                # the re-delivered interrupt lands in this loop
+        return 0 if ref is not None else 1
+
+    monkeypatch.setattr(cli_mod, "_main", swallowing)
+    assert cli_mod.main(["check"]) == cli_mod.EXIT_INTERRUPTED
+    assert capsys.readouterr().err == ""
+
+
+@pytest.mark.parametrize("wrapped", [
+    ImportError('PyCapsule_Import could not import module "datetime"'),
+    RuntimeError("Error calling __set_name__ on 'Field' instance 'names' in 'Expr'")])
+def test_ctrl_c_turned_into_another_exception_still_exits_130(monkeypatch, wrapped):
+    """A SIGINT does not always reach Python as KeyboardInterrupt: while numpy's C code
+    imports datetime it becomes numpy's ImportError, inside a dataclass field's
+    __set_name__ a RuntimeError caused by the interrupt. Both printed a traceback and exit
+    1 (each seen once in CI, timing-dependent). The same exceptions with no Ctrl-C behind
+    them are still raised."""
     import signal
 
     from eai680.tools import cli as cli_mod
 
-    def interrupted_import(argv):
+    def interrupted(argv):
         try:
             signal.raise_signal(signal.SIGINT)
-        except KeyboardInterrupt:
-            raise ImportError('PyCapsule_Import could not import module "datetime"') from None
+        except KeyboardInterrupt as exc:
+            raise wrapped from exc
 
-    monkeypatch.setattr(cli_mod, "_main", interrupted_import)
+    monkeypatch.setattr(cli_mod, "_main", interrupted)
     assert cli_mod.main(["check"]) == cli_mod.EXIT_INTERRUPTED
 
-    def broken_import(argv):
-        raise ImportError("no module named nothing")
+    def broken(argv):
+        raise wrapped
 
-    monkeypatch.setattr(cli_mod, "_main", broken_import)
-    with pytest.raises(ImportError, match="nothing"):
+    monkeypatch.setattr(cli_mod, "_main", broken)
+    with pytest.raises(type(wrapped)):
         cli_mod.main(["check"])
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler

@@ -1,12 +1,13 @@
 """The eai680 console script: a thin layer over the Python API.
 
-Importing this module imports nothing but sys; argparse, the subcommands and numpy are
+Importing this module imports nothing but sys and signal; argparse, the subcommands and numpy are
 imported inside main(), so that a Ctrl-C during start-up (numpy takes most of it) ends
 the command like one at any later moment: exit 130, no traceback. What is left outside
 is the interpreter's own start-up and the import of three small files.
 """
 from __future__ import annotations
 
+import signal
 import sys
 
 EXIT_INTERRUPTED = 130   # 128 + SIGINT, what a shell reports for a Ctrl-C
@@ -33,32 +34,47 @@ def build_parser():
 
 def main(argv=None) -> int:
     """Run the command; a Ctrl-C at any moment exits 130 without a traceback. A Ctrl-C
-    that lands while a C extension imports a module of its own (numpy importing datetime)
-    surfaces as that extension's ImportError, not as KeyboardInterrupt: the SIGINT is
-    recorded, so such an ImportError is known for the interrupt it is."""
-    import signal
+    does not always surface as KeyboardInterrupt: landing while a C extension imports a
+    module of its own (numpy importing datetime) it becomes that extension's ImportError,
+    landing inside a class body's __set_name__ (a dataclass field) a RuntimeError whose
+    cause is the interrupt. So the SIGINT is recorded, and whatever exception follows it
+    is known for the interrupt it is. Landing inside a callback whose exceptions Python
+    only reports (importlib's module-lock weakref callback) it would be printed as
+    "Exception ignored" and lost, the command going on: such an interrupt is delivered
+    again to the main flow."""
+    import _thread
 
-    seen = []
+    seen, previous, report_unraisable = [], None, sys.unraisablehook
 
     def on_sigint(signum, frame):
         seen.append(signum)
         raise KeyboardInterrupt
 
-    try:
-        previous = signal.signal(signal.SIGINT, on_sigint)
-    except ValueError:          # not the main thread: leave the handler alone
-        previous = None
-    try:
+    def on_unraisable(unraisable):
+        if seen and issubclass(unraisable.exc_type, KeyboardInterrupt):
+            # from another thread, so it lands once this hook and the callback are done
+            _thread.start_new_thread(_thread.interrupt_main, ())
+        else:
+            report_unraisable(unraisable)
+
+    try:                        # first: a Ctrl-C before the handler is in place is caught too
+        try:
+            previous = signal.signal(signal.SIGINT, on_sigint)
+        except ValueError:      # not the main thread: leave the handler alone
+            pass
+        else:
+            sys.unraisablehook = on_unraisable
         return _main(argv)
     except KeyboardInterrupt:
         return EXIT_INTERRUPTED
-    except ImportError:
+    except BaseException:
         if seen:
             return EXIT_INTERRUPTED
         raise
     finally:
         if previous is not None:
             signal.signal(signal.SIGINT, previous)
+            sys.unraisablehook = report_unraisable
 
 
 def _main(argv) -> int:

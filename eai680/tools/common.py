@@ -5,6 +5,7 @@ import os
 import sys
 
 from ..errors import EmulatorError, PatchErrors, RunFault, UsageError
+from .cli import EXIT_INTERRUPTED  # defined there: the start-up must reach it before this
 
 EXIT_OK, EXIT_FINDINGS, EXIT_BAD_INPUT, EXIT_OVERLOAD = 0, 1, 2, 3
 
@@ -31,7 +32,7 @@ def guarded(fn, args) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
-        return 130
+        return EXIT_INTERRUPTED
     except BrokenPipeError:
         # the reader (e.g. `| head`) went away: not an error of ours
         try:
