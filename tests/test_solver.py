@@ -384,13 +384,15 @@ def test_overflowing_scale_is_a_fault_at_the_element_not_a_warning():
 # --------------------------------------------------------- overload tolerance
 RAMP_TO_FULL_SCALE = """
 [machine]
-until = 1/0.3
+until = (1 + 1e-12)/0.3
 sample = 0.01
 {machine}
 [elements]
 P001 pot in=-1 k=0.3
 A001 int in=P001 label=[x/1]
-"""  # 0.3 T reaches 1 MU at T = 1/0.3, computed as 1.0000000000000004
+"""  # 0.3 T reaches 1 + 1e-12 MU at the end: past full scale by far more than rounding
+#      (1/0.3 alone ends at 1.0000000000000004 on one CPU, 0.9999999999999998 on another),
+#      well inside the default overload tolerance
 
 
 def test_full_scale_is_not_an_overload(cli, tmp_path):
