@@ -22,7 +22,14 @@ the ratios, which are measured in the same process minutes apart):
   4. with the optional ``bench`` extra (``pip install -e '.[bench]'``): the same scaled
      circuit, element for element, in bdsim (RK45) and PathSim (RKDP54), see
      benchmarks/peer_circuits.py.
-``--quick`` runs every section at tiny sizes (a smoke test, no figures to quote).
+  5. the no-load cases (P_L sliding along 0) beside a loaded case run for the same
+     computer time (noload-ramp / B-extension, step-noload / step-A).
+  6. peak memory of ``eai680 run patches/copying_system.patch --until 20 --out DIR`` (a
+     child process; its peak resident set as the kernel counts it).
+Last, ``targets``: each target of issue 10 against the figures above, met or not.
+``--only`` runs some sections (names: single, writer, sweep, oscillators, block-sims,
+noload, memory; the sweep and block-sims sections need single). ``--quick`` runs every
+section at tiny sizes (a smoke test, no figures to quote).
 """
 from __future__ import annotations
 
@@ -30,7 +37,9 @@ import argparse
 import math
 import os
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
 
 import numpy as np
@@ -44,16 +53,22 @@ import eai680  # noqa: E402
 from eai680.emulator import report  # noqa: E402
 from eai680.emulator.api import Run  # noqa: E402
 from eai680.emulator.patchfile import parse_text  # noqa: E402
+from eai680.emulator.settings import DEFAULTS  # noqa: E402
 from eai680.emulator.solver import simulate  # noqa: E402
 from reference.trace_csv import reference_trace_csv  # noqa: E402  (cell by cell, as before)
 
 PATCH = os.path.join(ROOT, "patches", "copying_system.patch")
-EMULATOR_RTOLS = (1e-4, 1e-6, 1e-8)
+EMULATOR_RTOLS = (1e-4, 1e-6, 1e-8)    # (1e-8: the default, DEFAULT_RTOL)
 SCIPY_RTOLS = (1e-4, 1e-6, 1e-8, 1e-10)
 SCIPY_METHODS = ("RK45", "DOP853", "LSODA")
 REFERENCE_RTOL = 1e-12
 MATCHED_RTOLS = (1e-6, 1e-8)     # emulator runs each peer is matched against
+DEFAULT_RTOL = DEFAULTS["rtol"]  # the emulator's own default
 OSC_ZETA, OSC_X0, OSC_UNTIL, OSC_SAMPLE = 0.1, 0.5, 10.0, 0.01
+# each no-load case and the loaded case run for the same computer time (until in problem s)
+NOLOAD_PAIRS = (("noload-ramp", None, "B-extension", 0.4), ("step-noload", None, "step-A", 0.2))
+MEMORY_UNTIL = 20.0
+SECTIONS = ("single", "writer", "sweep", "oscillators", "block-sims", "noload", "memory")
 
 
 def median_time(fn, repeat):
@@ -133,7 +148,7 @@ def bench_single(table, repeat, quick):
     P_ref = ref["P_L"]
     table.add("appendix-c", f"reference: physics.py DOP853 rtol {REFERENCE_RTOL:g}", t_ref,
               note="every kink located; the yardstick")
-    emu = {}
+    emu, lsoda = {}, (None, None)
     for rtol in EMULATOR_RTOLS:
         m = eai680.compile_patch(PATCH, case=case, until=until, set={"rtol": rtol})
         t_run, res = median_time(lambda: simulate(m), repeat)
@@ -165,9 +180,11 @@ def bench_single(table, repeat, quick):
                 continue
             t_s, rtol, _ = min(ok)
             table.add("appendix-c", what, note=f"{t_e / t_s:.2f}x ({method} at rtol {rtol:g})")
-    t_emu, e_emu = emu[1e-8]
+            if method == "LSODA" and e_rtol == DEFAULT_RTOL:
+                lsoda = (t_e / t_s, rtol)
+    t_emu, e_emu = emu[DEFAULT_RTOL]
     return {"model": model, "t_emu": t_emu, "err_emu": e_emu, "P_ref": P_ref, "t_eval": t_eval,
-            "emu": emu}
+            "emu": emu, "lsoda": lsoda}
 
 
 # ------------------------------------------------------------- trace.csv writer
@@ -196,6 +213,7 @@ def bench_sweep(table, repeat, quick, single):
               note=f"{f['sweep'] / f['single']:.1f}x the single run (target <= 10x)")
     table.add("sweep", f"loop of {n} scipy LSODA runs", f["lsoda_loop"],
               note=f"the sweep is {f['lsoda_loop'] / f['sweep']:.2f}x faster (target >= 10x)")
+    return f
 
 
 # ------------------------------------------------------ 3. N oscillators
@@ -230,7 +248,9 @@ def oscillator_exact(t, n):
 
 
 def bench_oscillators(table, repeat, sizes):
+    """{N: (compile s, emulator run s / RK45 s)}."""
     from scipy.integrate import solve_ivp
+    out = {}
     for n in sizes:
         patch = parse_text(oscillator_patch(n), f"<{n} oscillators>")
         t_comp, model = median_time(lambda: eai680.compile_patch(patch), 1 if n > 50 else repeat)
@@ -256,12 +276,17 @@ def bench_oscillators(table, repeat, sizes):
         table.add("oscillators", f"{label} emulator run", t_run, res.stats["rhs_evaluations"],
                   err_emu, f"{t_run / t_rk:.1f}x RK45")
         table.add("oscillators", f"{label} scipy RK45", t_rk, sol.nfev, err_rk)
+        out[n] = (t_comp, t_run / t_rk)
+    return out
 
 
 # ------------------------------------------------------------ 4. bdsim, PathSim
 def bench_block_simulators(table, repeat, quick, single):
+    """{simulator: the least ratio peer time / emulator time over its tolerances, each
+    against the cheapest emulator run at least as accurate} (None: never as accurate)."""
     from reference import physics
     import peer_circuits
+    least = {}
     model = single["model"]
     p = dict(model.values.params)
     until = model.until_T / model.time_scale
@@ -282,6 +307,108 @@ def bench_block_simulators(table, repeat, quick, single):
             note = (f"{t_s / t_e:.1f}x the emulator at rtol {e_rtol:g} (as accurate or better)"
                     if t_e else "more accurate than every emulator run")
             table.add("block sims", f"{name} rtol {rtol:g} (build + run)", t_s, None, err, note)
+            ratio = t_s / t_e if t_e else None
+            if name not in least or (ratio is not None and (least[name] is None
+                                                            or ratio < least[name])):
+                least[name] = ratio
+    return least
+
+
+# ------------------------------------------------------------------ 5. no load
+def bench_noload(table, repeat, quick):
+    """{no-load case: its run time / the loaded case's of the same computer time}."""
+    out = {}
+    for case, until, loaded, loaded_until in NOLOAD_PAIRS:
+        runs = []
+        for c, u in ((case, until), (loaded, loaded_until)):
+            m = eai680.compile_patch(PATCH, case=c, until=u)
+            if quick:
+                m = eai680.compile_patch(PATCH, case=c, until=m.until_T / m.time_scale / 20)
+            t, res = median_time(lambda: simulate(m), repeat)
+            st = res.stats
+            table.add("no load", f"{c} ({m.until_T:g} s computer time)", t,
+                      st["rhs_evaluations"], note=f"{st['steps']} steps, {st['rejected']} "
+                      f"rejected, {st['events']} events")
+            runs.append(t)
+        out[case] = runs[0] / runs[1]
+        table.add("no load", f"  {case} / {loaded}", note=f"{out[case]:.1f}x (target <= 2x)")
+    return out
+
+
+# ------------------------------------------------------------------ 6. memory
+MEASURE_PEAK = """\
+import sys
+from eai680.tools.cli import main
+rc = main(sys.argv[1:])
+peak = None
+try:    # the peak of this process's own memory since its exec (Linux)
+    with open("/proc/self/status") as f:
+        peak = next(int(line.split()[1]) for line in f if line.startswith("VmHWM:"))
+except (OSError, StopIteration):
+    pass
+print(f"peak-kB {peak}", file=sys.stderr)
+sys.exit(rc)
+"""
+
+
+def bench_memory(table, quick):
+    """Peak resident set (MB) of one CLI run in a child process, trace.csv written. The
+    child reads its own high-water mark: getrusage's figure for a child would include
+    the pages it shared with this (large) process between fork and exec."""
+    until = 1.0 if quick else MEMORY_UNTIL
+    what = f"eai680 run copying_system.patch --until {until:g} --out DIR"
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        done = subprocess.run([sys.executable, "-c", MEASURE_PEAK, "run", PATCH, "--until",
+                               str(until), "--out", os.path.join(tmp, "run")],
+                              capture_output=True, text=True)
+        wall = time.perf_counter() - t0
+    last = done.stderr.strip().splitlines()[-1] if done.stderr.strip() else ""
+    if done.returncode not in (0, 3) or not last.startswith("peak-kB"):   # 3: overloads
+        table.add("memory", what, wall, note=f"failed: {done.stderr[-200:]}")
+        return None
+    if last == "peak-kB None":
+        table.add("memory", what, wall, note="peak not measurable here (no /proc)")
+        return None
+    peak_mb = int(last.split()[1]) / 1024
+    table.add("memory", what, wall, note=f"peak RSS {peak_mb:.0f} MB (target < 60 MB)")
+    return until, peak_mb
+
+
+# ------------------------------------------------------------------ targets
+def add_targets(table, got):
+    """One row per target of issue 10 that the sections run measured: the figure, met?"""
+    def row(what, value, ok):
+        table.add("targets", what, note=f"{value}: {'met' if ok else 'NOT MET'}")
+    if "sweep" in got:
+        f = got["sweep"]
+        r = f["sweep"] / f["single"]
+        row("1000-variant sweep <= 10x one single run", f"{r:.1f}x", r <= 10)
+        r = f["lsoda_loop"] / f["sweep"]
+        row("sweep >= 10x faster than the LSODA loop", f"{r:.2f}x", r >= 10)
+    for name, r in got.get("block-sims", {}).items():
+        row(f"single run >= 50x faster than {name} at equal or better accuracy",
+            "no emulator run as accurate" if r is None else f"least {r:.1f}x",
+            r is not None and r >= 50)
+    if "lsoda" in got:
+        r, rtol = got["lsoda"]
+        row("single run within 10x of LSODA at matched accuracy (default rtol)",
+            "LSODA never as accurate" if r is None else f"{r:.2f}x (LSODA at rtol {rtol:g})",
+            r is not None and r <= 10)
+    for what, key, limit, fmt in (("no-load case within 2x of a loaded case", "noload", 2.0,
+                                   "{:.1f}x"),):
+        for case, r in got.get(key, {}).items():
+            row(f"{case}: {what}", fmt.format(r), r <= limit)
+    osc = got.get("oscillators", {})
+    if osc:
+        worst = max(osc, key=lambda n: osc[n][1])
+        row("oscillators within 3x RK45 at every N", f"worst {osc[worst][1]:.1f}x at N={worst}",
+            osc[worst][1] <= 3)
+        big = max(osc)
+        row(f"compile N={big} under 1 s", f"{osc[big][0] * 1e3:.0f} ms", osc[big][0] < 1.0)
+    if got.get("memory") is not None:
+        until, mb = got["memory"]
+        row(f"CLI run at --until {until:g} under 60 MB", f"{mb:.0f} MB", mb < 60)
 
 
 def collect(argv=None) -> Table:
@@ -292,16 +419,31 @@ def collect(argv=None) -> Table:
                     help="numbers of oscillators (comma list)")
     ap.add_argument("--quick", action="store_true", help="tiny sizes: a smoke test")
     ap.add_argument("--no-block-sims", action="store_true", help="leave out bdsim and PathSim")
+    ap.add_argument("--only", default=",".join(SECTIONS),
+                    help=f"sections to run, comma list of {', '.join(SECTIONS)}")
     args = ap.parse_args(argv)
+    only = set(args.only.split(","))
+    if only - set(SECTIONS) or (only & {"sweep", "block-sims"} and "single" not in only):
+        ap.error(f"--only: sections are {', '.join(SECTIONS)}; sweep and block-sims need single")
     sizes = [int(s) for s in args.sizes.split(",")] if not args.quick else [1, 2]
     repeat = 1 if args.quick else args.repeat
-    table = Table()
-    single = bench_single(table, repeat, args.quick)
-    bench_writer(table, repeat, args.quick)
-    bench_sweep(table, repeat, args.quick, single)
-    bench_oscillators(table, repeat, sizes)
-    if not args.no_block_sims:
-        bench_block_simulators(table, repeat, args.quick, single)
+    table, got = Table(), {}
+    single = bench_single(table, repeat, args.quick) if "single" in only else None
+    if single:
+        got["lsoda"] = single["lsoda"]
+    if "writer" in only:
+        bench_writer(table, repeat, args.quick)
+    if "sweep" in only:
+        got["sweep"] = bench_sweep(table, repeat, args.quick, single)
+    if "oscillators" in only:
+        got["oscillators"] = bench_oscillators(table, repeat, sizes)
+    if "block-sims" in only and not args.no_block_sims:
+        got["block-sims"] = bench_block_simulators(table, repeat, args.quick, single)
+    if "noload" in only:
+        got["noload"] = bench_noload(table, repeat, args.quick)
+    if "memory" in only:
+        got["memory"] = bench_memory(table, args.quick)
+    add_targets(table, got)
     return table
 
 

@@ -17,7 +17,8 @@ def test_bench_peers_quick_runs_every_section():
     table = bench_peers.collect(["--quick", "--no-block-sims"])
     rows = {r[1]: r for r in table.rows}
     sections = {r[0] for r in table.rows}
-    assert sections == {"appendix-c", "trace.csv", "sweep", "oscillators"}
+    assert sections == {"appendix-c", "trace.csv", "sweep", "oscillators", "no load", "memory",
+                        "targets"}
     assert rows["trace.csv of 101 rows x 81 columns, streamed writer"][5].endswith("identical")
     # the emulator at its default tolerance is within 1e-7 of P_L's range of the
     # tight reference (docs/ACCURACY.md: 1e-7 of full scale on every case)
@@ -31,6 +32,19 @@ def test_bench_peers_quick_runs_every_section():
     # the sweep section at 2 x 2 variants: the sweep, one single run, the LSODA loop
     assert "x the single run" in rows["eai680.sweep, 4 variants, one batch"][5]
     assert "faster" in rows["loop of 4 scipy LSODA runs"][5]
+    # the CLI run's peak memory is the child's own (tens of MB), not this process's
+    assert 10 < float(rows["eai680 run copying_system.patch --until 1 --out DIR"][5]
+                      .split()[2]) < 200
+    # every target the sections measured is judged, met or not (bdsim and PathSim left out)
+    targets = [r for r in table.rows if r[0] == "targets"]
+    assert len(targets) == 8 and all(r[5].endswith((": met", ": NOT MET")) for r in targets)
+
+
+def test_bench_peers_only_runs_the_sections_asked_for():
+    table = bench_peers.collect(["--quick", "--only", "noload"])
+    assert {r[0] for r in table.rows} == {"no load", "targets"}
+    with pytest.raises(SystemExit):
+        bench_peers.collect(["--only", "sweep"])     # the sweep is set against single
 
 
 def test_peer_circuit_is_the_emulators_circuit(patches_dir):
