@@ -156,6 +156,11 @@ def _entries(rows):
     return [(i, j, c) for i, row in enumerate(rows) for j, c in row.items()]
 
 
+def _product(lmap):
+    """The map's product for one vector, as a bound function (a dense map's is M.dot)."""
+    return lmap.M.dot if isinstance(lmap, Dense) else lmap.apply
+
+
 class Regime:
     """One latched regime condensed onto the base values (see the module docstring).
 
@@ -210,6 +215,13 @@ class Regime:
         self.n_base = nb
         self.scratch = np.empty(nb)     # the base of a single state (see Circuit.base)
         self.scratch[0] = 1.0
+        # the single-state evaluation's plan over views of scratch: per level, the
+        # product giving the ports, the known part of b it reads, and per law its picker
+        # and the part of b it fills (the views and bound products made once, not per call)
+        self.single = [(_product(ports), self.scratch[:known],
+                        [(law, pick, several, self.scratch[out])
+                         for law, _, pick, several, out in calls])
+                       for ports, known, calls in self.steps]
         self.x_at, self.nl_at = slice(1, 1 + len(circ.int_sig)), slice(1 + len(circ.int_sig), nb)
         self.nl_sig = np.array(nl_sig, dtype=int)
         self.off = np.where(bits, circ.off1, circ.off0)   # the surfaces' offsets
@@ -218,6 +230,7 @@ class Regime:
         self.D = linear_map(len(d), nb, _entries(d))
         self.Dop = linear_map(len(d), nb, _entries(
             [row if on else {} for row, on in zip(d, self.opmask)]))
+        self.dop = _product(self.Dop)
 
     def level_rows(self, circ):
         """Per level, its linear elements' condensed Rows (None for a level without)."""
@@ -293,10 +306,10 @@ class Circuit:
         if x.ndim == 1:
             b = reg.scratch
             b[reg.x_at] = x
-            for ports, known, calls in reg.steps:
-                u = ports.apply(b[:known])
-                for law, _, pick, several, out in calls:
-                    b[out] = law(*pick(u)) if several else law(pick(u))
+            for product, known, calls in reg.single:
+                u = product(known)
+                for law, pick, several, out in calls:
+                    out[...] = law(*pick(u)) if several else law(pick(u))
             return b
         b = np.empty(x.shape[:-1] + (reg.n_base,))
         b[..., 0] = 1.0
@@ -310,6 +323,8 @@ class Circuit:
     def dx(self, x):
         """The integrator derivatives alone at state x (a float array, batch axes allowed):
         what a Dormand-Prince stage needs, the cheapest evaluation."""
+        if x.ndim == 1:
+            return self.reg.dop(self.base(x))
         return self.reg.Dop.apply(self.base(x))
 
     def _outputs(self, b):
