@@ -201,7 +201,7 @@ def test_verify_accepts_id_and_k_columns_and_extra_columns(cli, write_patch, tmp
     ("", 1, "empty sheet"),
     ("setting,pot\n0.25\n", 2, "columns"),
     ("pot,setting\n,0.5\n", 2, "empty pot id"),
-    ("pot,setting\nP001,nan\n", 2, "not a number"),
+    ("pot,setting\nP001,nan\n", 2, "expected a setting such as 0.9231, found 'nan'"),
 ])
 def test_unreadable_sheet_exits_2_with_line(cli, write_patch, tmp_path, text, line, what):
     path = write_patch("""

@@ -190,7 +190,7 @@ def test_sweep_traces_are_run_folders(cli, write_patch, tmp_path):
     ("h=1:2", "--vary h=1:2: expected START:STOP:N, found 2 parts"),
     ("h=1:2:0", "--vary h=1:2:0: N must be a whole number >= 1, found '0'"),
     ("h=1:2:2.5", "--vary h=1:2:2.5: N must be a whole number >= 1, found '2.5'"),
-    ("h=0.5,x", "--vary h=0.5,x: 'x' is not a number"),
+    ("h=0.5,x", "--vary h=0.5,x: 'x' is not a finite number"),
     ("h=", "--vary h=: no values"),
     ("h=nan", "--vary h=nan: 'nan' is not a finite number"),
 ])

@@ -9,13 +9,12 @@ from __future__ import annotations
 
 import csv
 import io
-import math
 import os
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..emulator.files import read_text
+from ..emulator.files import finite_number, read_text
 from ..emulator.report import (MACHINE_PREFIX, OVERLOAD_COLUMNS, RUN_COLUMNS, RUN_FILE,
                                TRACE_FIXED, UNITS_COLUMNS, UNITS_FILE)
 from ..errors import UsageError
@@ -161,4 +160,4 @@ def _is_number(v):
 
 
 def _is_finite(v):
-    return _is_number(v) and math.isfinite(float(v))
+    return finite_number(v) is not None

@@ -9,6 +9,7 @@ the files of one result (the outputs of ``eai680 run``) as one unit.
 """
 from __future__ import annotations
 
+import math
 import os
 import re
 import stat
@@ -238,3 +239,14 @@ class OutputSet:
                 removed.append(p)
         return removed
 
+
+def finite_number(text: str) -> float | None:
+    """The number ``text`` writes (float syntax, surrounding blanks allowed), or None when
+    it is not one or is not finite: the one rule for a plain number read from a user's
+    file or command line (a pot sheet's setting, a --vary value, a run folder's machine
+    setting); expressions have their own parser (expr.py)."""
+    try:
+        v = float(text)
+    except (TypeError, ValueError):
+        return None
+    return v if math.isfinite(v) else None

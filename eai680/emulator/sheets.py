@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import csv
 import io
-import math
 import re
 from dataclasses import dataclass, field
 
@@ -26,7 +25,7 @@ from ..errors import PatchErrors, UsageError
 from ..expr import parse_expr
 from .circuit import Circuit
 from .compile import build_model
-from .files import read_text
+from .files import finite_number, read_text
 from .patchfile import Patch
 from .resolve import resolve
 
@@ -298,13 +297,10 @@ def read_sheet(path: str) -> list:
             if not s:
                 entries.append(SheetEntry(pot, None, line))
                 continue
-            try:
-                v = float(s)
-            except ValueError:
+            v = finite_number(s)
+            if v is None:
                 raise UsageError(f"{path}:{line}: pot {pot}: expected a setting such as "
-                                 f"0.9231, found {s!r}") from None
-            if not math.isfinite(v):
-                raise UsageError(f"{path}:{line}: pot {pot}: setting {s!r} is not a number")
+                                 f"0.9231, found {s!r}")
             entries.append(SheetEntry(pot, v, line))
     except csv.Error as exc:
         raise UsageError(f"{path}:{reader.line_num}: not readable as CSV: {exc}") from None

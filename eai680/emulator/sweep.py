@@ -20,6 +20,7 @@ import numpy as np
 from ..errors import PatchErrors, UsageError
 from .batch import build
 from .batchstep import BatchStepper
+from .files import finite_number
 from .patchfile import MACHINE, PARAMETER, POT
 
 MAX_VARIANTS = 100_000   # the product of the --vary counts a sweep may hold
@@ -33,13 +34,10 @@ def vary_flag(words) -> str:
 
 
 def _number(item, text, flag="--vary"):
-    try:
-        v = float(text)
-    except ValueError:
-        raise UsageError(f"{flag} {item}: '{text.strip()}' is not a number "
-                         f"(expected {VARY_FORMS})") from None
-    if not math.isfinite(v):
-        raise UsageError(f"{flag} {item}: '{text.strip()}' is not a finite number")
+    v = finite_number(text)
+    if v is None:
+        raise UsageError(f"{flag} {item}: '{text.strip()}' is not a finite number "
+                         f"(expected {VARY_FORMS})")
     return v
 
 
