@@ -55,11 +55,17 @@ class Rows:
         self.coef = np.array([c for _, _, c in entries], dtype=float)
         self._flat = {}
 
-    def apply(self, v, coef=None):
-        """The map applied to v (..., n_src); ``coef`` overrides the coefficients."""
+    def apply(self, v, coef=None, out=None):
+        """The map applied to v (..., n_src); ``coef`` overrides the coefficients; ``out``,
+        if given, receives the result (and is returned)."""
         if v.ndim == 1 and coef is None:
-            return np.bincount(self.row, self.coef * v[self.src], self.n_rows)
-        return sum_rows(self, (self.coef if coef is None else coef) * v[..., self.src])
+            r = np.bincount(self.row, self.coef * v[self.src], self.n_rows)
+        else:
+            r = sum_rows(self, (self.coef if coef is None else coef) * v[..., self.src])
+        if out is None:
+            return r
+        out[...] = r
+        return out
 
 
 def sum_rows(rows, prod):
@@ -105,8 +111,14 @@ class Gather:
         self.src = np.array([s for _, s, _ in entries], dtype=int)
         self.coef = np.array([c for _, _, c in entries], dtype=float)
 
-    def apply(self, v):
-        out = self.coef * v[..., self.src]
+    def apply(self, v, out=None):
+        """``out``, if given, receives the result (and is returned): the same products
+        written in place, without a temporary of the result's size."""
+        if out is None:
+            out = self.coef * v[..., self.src]
+        else:
+            np.take(v, self.src, axis=-1, out=out, mode="clip")   # (raise would buffer)
+            out *= self.coef
         out += 0.0
         return out
 
@@ -339,6 +351,11 @@ class Circuit:
         x may carry leading batch axes (..., n_integrators); y is then (..., n_signals).
         """
         return self._outputs(self.base(np.asarray(x, dtype=float)))
+
+    def outputs(self, x, out=None):
+        """The element outputs y alone at state x (signals without aux); ``out``, if
+        given, receives them (a sample row of the trace, written in place)."""
+        return self.reg.F.apply(self.base(np.asarray(x, dtype=float)), out=out)
 
     def deriv(self, x):
         """(integrator derivatives, signals, raw nonlinear outputs, raw integrator inputs)."""

@@ -154,13 +154,17 @@ class RunResult:
 
 # --------------------------------------------------------------------- sinks
 class SampleSink(Protocol):
+    """Receives the rows of a run: ``write`` gets each chunk once, in time order; the
+    arrays are the sink's to keep (the run never writes to them again)."""
+
     def start(self, model) -> None: ...
     def write(self, T: np.ndarray, Y: np.ndarray) -> None: ...
     def close(self) -> None: ...
 
 
 class MemorySink:
-    """Keeps the rows in memory: RunResult.T and .Y of a run without a sink."""
+    """Keeps the rows in memory: RunResult.T and .Y of a run without a sink. ``simulate``
+    hands it the whole trace as one chunk (rows written in place, nothing copied)."""
 
     def start(self, model):
         self.chunks_T, self.chunks_Y, self.n_sig = [], [], model.n_sig
@@ -170,7 +174,9 @@ class MemorySink:
         self.chunks_Y.append(Y)
 
     def close(self):
-        if self.chunks_T:
+        if len(self.chunks_T) == 1:
+            self.T, self.Y = self.chunks_T[0], self.chunks_Y[0]
+        elif self.chunks_T:
             self.T, self.Y = np.concatenate(self.chunks_T), np.concatenate(self.chunks_Y)
         else:
             self.T, self.Y = np.zeros(0), np.zeros((0, self.n_sig))
@@ -178,14 +184,18 @@ class MemorySink:
 
 
 class _Samples:
-    """The sample schedule (k * sample_T, and the end) and the chunked hand-over."""
+    """The sample schedule (k * sample_T, and the end) and the chunked hand-over: rows
+    are written in place into the chunk (``slots``, ``commit``), a chunk of at most
+    ``chunk_rows`` rows (and never more than the run has), allocated when needed."""
 
-    def __init__(self, sample_T, T_end, n_sig, sink):
+    def __init__(self, sample_T, T_end, n_sig, sink, chunk_rows=SINK_CHUNK_ROWS):
         self.dT, self.T_end = sample_T, T_end
         self.n, self.extra = self.schedule(sample_T, T_end)
         self.sink, self.n_sig = sink, n_sig
         self.k = 0
-        self._new_chunk()
+        self.chunk_rows = max(1, min(chunk_rows, self.rows))
+        self.bT = self.bY = None
+        self.fill = 0
 
     @staticmethod
     def schedule(sample_T, T_end):
@@ -197,13 +207,15 @@ class _Samples:
     def rows(self):
         return self.n + int(self.extra)
 
-    def _new_chunk(self):
-        self.bT = np.empty(SINK_CHUNK_ROWS)
-        self.bY = np.empty((SINK_CHUNK_ROWS, self.n_sig))
-        self.fill = 0
-
     def time(self, k):
         return k * self.dT if k < self.n else self.T_end
+
+    def room(self):
+        """Rows left in the current chunk (a new one once the last was handed over)."""
+        if self.bY is None:
+            self.bT = np.empty(self.chunk_rows)
+            self.bY = np.empty((self.chunk_rows, self.n_sig))
+        return self.chunk_rows - self.fill
 
     def due(self, T1, limit):
         """Sample times up to T1 (at most ``limit`` of them), from the next one on: the
@@ -221,22 +233,33 @@ class _Samples:
             Ts = np.append(Ts, self.T_end)
         return Ts
 
+    def slots(self, n):
+        """The next n rows of the chunk (n <= ``room()``), to be written, then ``commit``."""
+        return self.bY[self.fill:self.fill + n]
+
+    def commit(self, Ts):
+        """The rows at times Ts (just written into ``slots(len(Ts))``) are done."""
+        n = len(Ts)
+        self.bT[self.fill:self.fill + n] = Ts
+        self.fill += n
+        self.k += n
+        if self.fill == self.chunk_rows:
+            self.flush()
+
     def put(self, Ts, Ys):
+        """Rows given whole (copied into the chunks)."""
         i = 0
         while i < len(Ts):
-            take = min(len(Ts) - i, SINK_CHUNK_ROWS - self.fill)
-            self.bT[self.fill:self.fill + take] = Ts[i:i + take]
-            self.bY[self.fill:self.fill + take] = Ys[i:i + take]
-            self.fill += take
+            take = min(len(Ts) - i, self.room())
+            self.slots(take)[:] = Ys[i:i + take]
+            self.commit(Ts[i:i + take])
             i += take
-            if self.fill == SINK_CHUNK_ROWS:
-                self.flush()
-        self.k += len(Ts)
 
     def flush(self):
         if self.fill:
             self.sink.write(self.bT[:self.fill], self.bY[:self.fill])
-            self._new_chunk()
+            self.bT = self.bY = None
+            self.fill = 0
 
 
 def trace_rows(model, T_end=None) -> int:
@@ -313,6 +336,14 @@ def _mismatch(bits, g):
     return np.where(bits, g < 0, g > 0)
 
 
+def _into(y, out):
+    """y, or y copied into out (when given) and out."""
+    if out is None:
+        return y
+    out[...] = y
+    return out
+
+
 def _golden_max(f, lo, hi):
     """Largest value of a unimodal f on [lo, hi] (golden-section search)."""
     u, v = hi - GOLDEN * (hi - lo), lo + GOLDEN * (hi - lo)
@@ -359,12 +390,12 @@ class _Lamps:
 class _Stepper:
     """One run: the integration loop of ``simulate`` and its bookkeeping."""
 
-    def __init__(self, model, T_end, sink, progress):
+    def __init__(self, model, T_end, sink, progress, chunk_rows=SINK_CHUNK_ROWS):
         m = model.values.machine
         self.model, self.m = model, m
         self.circ = circ = Circuit(model)
         self.rhs = circ.deriv
-        self.outputs = lambda x: self.circ.signals(x)[0]  # y alone (the rhs's, while sliding)
+        self.outputs = self._circuit_outputs   # y alone (the rhs's, while sliding)
         self.sliding = None            # (Sliding, surface index, start T, d0, d1)
         self.regimes = {}              # bits.tobytes() -> Circuit latched so (most recent last)
         self.T_end = T_end
@@ -387,7 +418,7 @@ class _Stepper:
         self.y_prev = y0
         self.nfev = 1
         self.sink = sink
-        self.samples = _Samples(model.sample_T, T_end, model.n_sig, sink)
+        self.samples = _Samples(model.sample_T, T_end, model.n_sig, sink, chunk_rows)
         self.peaks = np.abs(y0)
         self.lamps = _Lamps(m["overload"], m["overload_tol"], np.abs(y0[self.amps]))
         self.events, self.chatter, self.notes = [], [], []
@@ -406,6 +437,9 @@ class _Stepper:
         if self.halt and self.lamps.counting().any():
             j = int(np.argmax(self.lamps.counting()))
             self.halted = (self.names[self.amps[j]], 0.0)
+
+    def _circuit_outputs(self, x, out=None):
+        return self.circ.outputs(x, out)
 
     def _evaluation_order(self):
         """Signals in the order the circuit computes them (the first bad one is the cause)."""
@@ -548,27 +582,31 @@ class _Stepper:
 
     # -------------------------------------------------------------- samples
     def _samples(self, x, h, K, T1, y1):
-        """Rows for the sample instants in (T, T1], interpolated all at once. Only the
-        last row can be the step's end (the rows are a sample interval apart): it is y1,
-        whose peak the step has counted already."""
+        """Rows for the sample instants in (T, T1], interpolated all at once and written
+        in place into the trace's chunk. Only the last row can be the step's end (the
+        rows are a sample interval apart): it is y1, whose peak the step has counted
+        already; the inner rows' peaks are their largest and smallest values (no |Y|)."""
         s = self.samples
         while True:
-            Ts = s.due(T1, SINK_CHUNK_ROWS)
+            room = s.room()
+            Ts = s.due(T1, room)
             n = len(Ts)
             if not n:
                 return
             inner = n - int(abs(Ts[-1] - T1) <= SAMPLE_RTOL * max(1.0, T1))
-            if inner == 0:
-                Y = y1[None]
-            else:
-                if inner == 1:      # one row: the unbatched evaluation is cheaper
-                    Yi = self.outputs(dense(x, h, K, (Ts[0] - self.T) / h))[None]
-                else:
-                    Yi = self.outputs(dense_many(x, h, K, (Ts[:inner] - self.T) / h))
-                self.peaks = np.maximum(self.peaks, np.abs(Yi).max(axis=0))
-                Y = Yi if inner == n else np.concatenate((Yi, y1[None]))
-            s.put(Ts, Y)
-            if n < SINK_CHUNK_ROWS:
+            Y = s.slots(n)
+            if inner == 1:      # one row: the unbatched evaluation is cheaper
+                Y[0] = self.outputs(dense(x, h, K, (Ts[0] - self.T) / h))
+            elif inner:
+                self.outputs(dense_many(x, h, K, (Ts[:inner] - self.T) / h), out=Y[:inner])
+            if inner:
+                Yi = Y[:inner]
+                np.maximum(self.peaks, Yi.max(axis=0), out=self.peaks)
+                np.maximum(self.peaks, -Yi.min(axis=0), out=self.peaks)
+            if inner < n:
+                Y[inner] = y1
+            s.commit(Ts)
+            if n < room:
                 return
 
     # --------------------------------------------------------------- events
@@ -739,14 +777,14 @@ class _Stepper:
                 sl = Sliding(c0, c1, j, self.max_step)
                 self.sliding = (sl, j, self.T, rates[0], rates[1])
                 self.rhs = sl.deriv
-                self.outputs = lambda x: sl.deriv(x)[1]
+                self.outputs = lambda x, out=None: _into(sl.deriv(x)[1], out)
                 return
 
     def _end_slide(self, side=None):
         """Leave the sliding flow; side: the bit of the side it leaves to (None: keep)."""
         sl, j, T0, d0, d1 = self.sliding
         self.sliding = None
-        self.outputs = lambda x: self.circ.signals(x)[0]
+        self.outputs = self._circuit_outputs
         if side is not None and bool(self.bits[j]) != side:
             self.bits = self.bits.copy()
             self.bits[j] = side
@@ -960,14 +998,16 @@ def simulate(model, sink: SampleSink | None = None, until_T: float | None = None
     """
     T_end = model.until_T if until_T is None else until_T
     memory = sink is None
+    chunk_rows = SINK_CHUNK_ROWS
     if memory:
         memory_check(model, T_end)
         sink = MemorySink()
+        chunk_rows = trace_rows(model, T_end)   # one chunk: the trace itself, no copy
     sink.start(model)
     stepper = None
     try:
         with np.errstate(all="ignore"):
-            stepper = _Stepper(model, T_end, sink, progress)
+            stepper = _Stepper(model, T_end, sink, progress, chunk_rows)
             result = stepper.run()
     finally:
         if stepper is not None:
