@@ -22,6 +22,7 @@ Arrays use the last axis for signals, so a leading batch axis is possible for th
 """
 from __future__ import annotations
 
+from itertools import chain
 from operator import itemgetter
 
 import numpy as np
@@ -43,16 +44,15 @@ REGIME_CACHE = 256   # condensed regimes kept per circuit (the oldest is dropped
 class Rows:
     """A sparse linear map: out[..., i] = sum_k coef[..., k] * v[..., src[k]], k in row i.
 
-    ``entries`` are (row, source, coefficient) triples, several per row allowed; the sum
-    per row is one bincount over the products. ``coef`` may carry a leading variant axis
-    (a sweep), the pattern (``row``, ``src``) is shared.
+    ``entries`` are (row, source, coefficient) triples, several per row allowed (or the
+    three as arrays, ``_arrays``); the sum per row is one bincount over the products.
+    ``coef`` may carry a leading variant axis (a sweep), the pattern (``row``, ``src``)
+    is shared.
     """
 
     def __init__(self, n_rows, entries):
         self.n_rows = n_rows
-        self.row = np.array([r for r, _, _ in entries], dtype=int)
-        self.src = np.array([s for _, s, _ in entries], dtype=int)
-        self.coef = np.array([c for _, _, c in entries], dtype=float)
+        self.row, self.src, self.coef = _arrays(entries)
         self._flat = {}
 
     def apply(self, v, coef=None, out=None):
@@ -90,8 +90,8 @@ class Dense:
 
     def __init__(self, n_rows, n_cols, entries):
         self.M = np.zeros((n_rows, n_cols))
-        for r, s, c in entries:
-            self.M[r, s] += c
+        row, src, coef = _arrays(entries)
+        np.add.at(self.M, (row, src), coef)    # (in entry order, as one += per entry)
 
     def apply(self, v):
         M = self.M
@@ -108,8 +108,7 @@ class Gather:
     0.0, so a product of -0.0 reads 0.0, as the sum of a bincount does)."""
 
     def __init__(self, entries):
-        self.src = np.array([s for _, s, _ in entries], dtype=int)
-        self.coef = np.array([c for _, _, c in entries], dtype=float)
+        _, self.src, self.coef = _arrays(entries)
 
     def apply(self, v, out=None):
         """``out``, if given, receives the result (and is returned): the same products
@@ -123,9 +122,20 @@ class Gather:
         return out
 
 
+def _arrays(entries):
+    """(row, source, coefficient) arrays of entries given as triples or as the arrays."""
+    if isinstance(entries, tuple):
+        return entries
+    return (np.array([r for r, _, _ in entries], dtype=int),
+            np.array([s for _, s, _ in entries], dtype=int),
+            np.array([c for _, _, c in entries], dtype=float))
+
+
 def sparse_map(n_rows, entries):
     """A Gather when every row has exactly one entry (entries in row order), else Rows."""
-    if len(entries) == n_rows and all(r == i for i, (r, _, _) in enumerate(entries)):
+    entries = _arrays(entries)
+    row = entries[0]
+    if len(row) == n_rows and np.array_equal(row, np.arange(n_rows)):
         return Gather(entries)
     return Rows(n_rows, entries)
 
@@ -156,7 +166,11 @@ def condense(lin, bits):
 
 
 def _over(row, sub):
-    """A row over signals, as {base index: coefficient} (sub: signal -> its base row)."""
+    """A row over signals, as {base index: coefficient} (sub: signal -> its base row).
+    (A row of one input, the most common, in one comprehension: the same sums.)"""
+    if len(row) == 1:
+        (s, c), = row
+        return {j: 0.0 + c * cj for j, cj in sub[s].items()}
     acc = {}
     for s, c in row:
         for j, cj in sub[s].items():
@@ -165,7 +179,12 @@ def _over(row, sub):
 
 
 def _entries(rows):
-    return [(i, j, c) for i, row in enumerate(rows) for j, c in row.items()]
+    """(row, source, coefficient) arrays of rows given as {source: coefficient} dicts."""
+    lens = np.fromiter(map(len, rows), dtype=int, count=len(rows))
+    n = int(lens.sum())
+    return (np.repeat(np.arange(len(rows)), lens),
+            np.fromiter(chain.from_iterable(rows), dtype=int, count=n),
+            np.fromiter(chain.from_iterable(r.values() for r in rows), dtype=float, count=n))
 
 
 def _product(lmap):
