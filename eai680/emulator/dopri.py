@@ -65,7 +65,10 @@ def dense(x0, h, K, theta):
 def dense_many(x0, h, K, thetas):
     """The interpolant at several fractions at once: shape (len(thetas), n)."""
     th = np.asarray(thetas, dtype=float)[:, None] ** np.arange(1, 5)
-    return x0 + h * (th @ (K.T @ P).T)
+    out = th @ (K.T @ P).T
+    out *= h
+    out += x0           # (x0 + h * (...), in place: the same sums, no temporaries)
+    return out
 
 
 def dp_step(deriv, x, f0, h, dx=None):

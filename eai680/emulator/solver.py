@@ -527,12 +527,12 @@ class _Stepper:
         return True
 
     # ------------------------------------------------------------ overloads
-    def _quiet(self, A):
+    def _quiet(self, top):
         """True when no amplifier is in an excursion and none is above the threshold at
-        the step's points (rows of A = |y|): ``_step_peaks`` then has no peak to search
-        (it searches only above the threshold) and ``_overloads`` no crossing to locate,
-        no excursion to extend and nothing to halt on."""
-        return not self.lamps.over.any() and not A[:, self.amps].max(initial=0.0) > self.lamps.thr
+        the step's points (top: the larger |y| of the two, per signal): ``_step_peaks``
+        then has no peak to search (it searches only above the threshold) and
+        ``_overloads`` no crossing to locate, no excursion to extend and nothing to halt on."""
+        return not self.lamps.over.any() and not top[self.amps].max(initial=0.0) > self.lamps.thr
 
     def _step_peaks(self, x, h, K, theta_end, ym, y1):
         """|y| of the amplifiers at the middle, with the peak of any overloaded amplifier
@@ -585,7 +585,7 @@ class _Stepper:
         """Rows for the sample instants in (T, T1], interpolated all at once and written
         in place into the trace's chunk. Only the last row can be the step's end (the
         rows are a sample interval apart): it is y1, whose peak the step has counted
-        already; the inner rows' peaks are their largest and smallest values (no |Y|)."""
+        already; the inner rows' peak |y| is the larger of |max y| and |min y| (no |Y|)."""
         s = self.samples
         while True:
             room = s.room()
@@ -601,8 +601,8 @@ class _Stepper:
                 self.outputs(dense_many(x, h, K, (Ts[:inner] - self.T) / h), out=Y[:inner])
             if inner:
                 Yi = Y[:inner]
-                np.maximum(self.peaks, Yi.max(axis=0), out=self.peaks)
-                np.maximum(self.peaks, -Yi.min(axis=0), out=self.peaks)
+                np.maximum(self.peaks, np.abs(Yi.max(axis=0)), out=self.peaks)
+                np.maximum(self.peaks, np.abs(Yi.min(axis=0)), out=self.peaks)
             if inner < n:
                 Y[inner] = y1
             s.commit(Ts)
@@ -899,10 +899,11 @@ class _Stepper:
         tm = 0.5 * theta_end
         ys = (ym, y1)
         A = np.abs(ys)
-        if self._step_clean(ys, A) and self._quiet(A):
+        top = np.maximum(A[0], A[1])
+        if self._step_clean(ys, A) and self._quiet(top):
             # nothing ran away, left its domain or came near the overload threshold:
             # the peaks are the step's points' (the samples add theirs)
-            self.peaks = np.maximum(self.peaks, np.maximum(A[0], A[1]))
+            np.maximum(self.peaks, top, out=self.peaks)
             halt_theta = None
         else:
             self._check_domain(x, h, K, (tm, theta_end), ys)
