@@ -121,6 +121,19 @@ class Gather:
         out += 0.0
         return out
 
+    def peak(self, v):
+        """max |out[r, i]| over the rows r of ``apply(v)``, from v alone: |coef| times the
+        peak |v| of its source, exactly (|c v| rounds as |c| |v| does, and rounding is
+        monotonic), at a third of the cost when the map has three times more rows than
+        sources. NaN and 0 * inf come out as in the rows themselves."""
+        return np.abs(self.coef) * np.abs(v).max(axis=0)[self.src]
+
+
+def peak_rows(Y):
+    """The largest |y| per column of Y (rows x columns): the larger of |max| and |min|,
+    without a |Y| of Y's size (and +0.0, never -0.0, for a column of zeros)."""
+    return np.maximum(np.abs(Y.max(axis=0)), np.abs(Y.min(axis=0)))
+
 
 def _arrays(entries):
     """(row, source, coefficient) arrays of entries given as triples or as the arrays."""
@@ -375,6 +388,14 @@ class Circuit:
         """The element outputs y alone at state x (signals without aux); ``out``, if
         given, receives them (a sample row of the trace, written in place)."""
         return self.reg.F.apply(self.base(np.asarray(x, dtype=float)), out=out)
+
+    def sample_rows(self, x, out):
+        """The outputs at the states x (rows x n_integrators) written into out (rows x
+        n_signals); returns their peak |y| per signal over the rows."""
+        b = self.base(x)
+        F = self.reg.F
+        F.apply(b, out=out)
+        return F.peak(b) if isinstance(F, Gather) else peak_rows(out)
 
     def deriv(self, x):
         """(integrator derivatives, signals, raw nonlinear outputs, raw integrator inputs)."""

@@ -62,7 +62,7 @@ from typing import Protocol
 import numpy as np
 
 from ..errors import RunFault, UsageError
-from .circuit import Circuit
+from .circuit import Circuit, peak_rows
 from .dopri import (STABILITY_LIMIT, UNDERFLOW, StepControl, StiffnessTest, dense, dense_many,
                     dp_step, jacobian)
 from .sliding import Sliding, pushes_back, slides
@@ -585,7 +585,7 @@ class _Stepper:
         """Rows for the sample instants in (T, T1], interpolated all at once and written
         in place into the trace's chunk. Only the last row can be the step's end (the
         rows are a sample interval apart): it is y1, whose peak the step has counted
-        already; the inner rows' peak |y| is the larger of |max y| and |min y| (no |Y|)."""
+        already; the inner rows' peak |y| comes from the circuit (``sample_rows``)."""
         s = self.samples
         while True:
             room = s.room()
@@ -597,12 +597,14 @@ class _Stepper:
             Y = s.slots(n)
             if inner == 1:      # one row: the unbatched evaluation is cheaper
                 Y[0] = self.outputs(dense(x, h, K, (Ts[0] - self.T) / h))
+                np.maximum(self.peaks, np.abs(Y[0]), out=self.peaks)
             elif inner:
-                self.outputs(dense_many(x, h, K, (Ts[:inner] - self.T) / h), out=Y[:inner])
-            if inner:
-                Yi = Y[:inner]
-                np.maximum(self.peaks, np.abs(Yi.max(axis=0)), out=self.peaks)
-                np.maximum(self.peaks, np.abs(Yi.min(axis=0)), out=self.peaks)
+                X = dense_many(x, h, K, (Ts[:inner] - self.T) / h)
+                if self.sliding is None:
+                    top = self.circ.sample_rows(X, Y[:inner])
+                else:
+                    top = peak_rows(self.outputs(X, out=Y[:inner]))
+                np.maximum(self.peaks, top, out=self.peaks)
             if inner < n:
                 Y[inner] = y1
             s.commit(Ts)
