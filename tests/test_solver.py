@@ -445,6 +445,51 @@ def test_sink_gets_every_row_once_in_order_in_bounded_chunks(tmp_path):
     np.testing.assert_array_equal(streamed.peaks, kept.peaks)
 
 
+WIDE = OSC + "".join(f"P{i} pot in=A001 k=0.5\n" for i in range(100, 300))  # 206 signals
+
+
+def _peak_bytes(fn):
+    """(fn(), the most memory numpy held at once during it, bytes above the start)."""
+    import tracemalloc
+    tracemalloc.start()
+    try:
+        tracemalloc.reset_peak()
+        base = tracemalloc.get_traced_memory()[0]
+        out = fn()
+        return out, tracemalloc.get_traced_memory()[1] - base
+    finally:
+        tracemalloc.stop()
+
+
+def test_an_in_memory_trace_is_written_in_place_once(tmp_path, monkeypatch):
+    """A run without a sink writes its rows straight into the one array it returns: one
+    hand-over, no chunk buffer beside it and no concatenated copy (which held the trace
+    two to three times over: 4,096-row chunks, then their concatenation)."""
+    from eai680.emulator import solver
+    model = eai680.compile_patch(_write(tmp_path, WIDE.format(until=250.0)))
+    rows = solver.trace_rows(model)
+    assert rows > solver.SINK_CHUNK_ROWS      # (more rows than a sink's chunk)
+    writes = []
+    write = solver.MemorySink.write
+    monkeypatch.setattr(solver.MemorySink, "write",
+                        lambda self, T, Y: writes.append(len(T)) or write(self, T, Y))
+    res, peak = _peak_bytes(lambda: solver.simulate(model))
+    assert writes == [rows] and res.Y.shape == (rows, model.n_sig)
+    trace = res.Y.nbytes + res.T.nbytes
+    assert peak < 1.25 * trace, (peak, trace)
+
+
+def test_a_short_run_to_a_sink_holds_no_more_rows_than_it_has(tmp_path):
+    """A sink's chunk is SINK_CHUNK_ROWS rows at most, and never more than the run."""
+    from eai680.emulator import solver
+    model = eai680.compile_patch(_write(tmp_path, WIDE.format(until=2.0)))
+    sink = _Chunks()
+    _, peak = _peak_bytes(lambda: solver.simulate(model, sink))
+    (w,) = [c for c in sink.calls if c[0] == "write"]
+    assert len(w[1]) == solver.trace_rows(model) == 41
+    assert peak < 0.25 * solver.SINK_CHUNK_ROWS * model.n_sig * 8, peak
+
+
 def test_sink_is_closed_with_the_rows_so_far_on_a_fault(tmp_path):
     from eai680.emulator.solver import simulate
     model = eai680.compile_patch(_write(tmp_path, OSC.format(until=200.0)),

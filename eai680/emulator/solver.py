@@ -42,10 +42,11 @@ sliding.py):
    not an overload through rounding; halt=1 drops to HOLD at the threshold crossing of
    the first excursion that counts.
 7. Samples. Rows at every sample instant (and at the end, or at the halt) come from
-   the interpolant, evaluated for all the rows of a step at once, and go to the sink in
-   chunks of at most SINK_CHUNK_ROWS, in time order, each exactly once. Without a sink
-   the rows are kept in memory, after checking before the run that they fit
-   (MEMORY_TRACE_BYTES).
+   the interpolant, evaluated for all the rows of a step at once and written in place
+   into the current chunk, which goes to the sink when full: chunks of at most
+   SINK_CHUNK_ROWS, in time order, each row exactly once. Without a sink the trace is
+   one chunk, the array the run returns (nothing copied), after checking before the
+   run that it fits (MEMORY_TRACE_BYTES).
 8. Budget. A run stops with a fault beyond the machine's max_steps steps (accepted,
    rejected and located events) or max_wall seconds of wall time, and at once when
    max_step leaves it more steps to take than that. Stiffness (steps held by stability, not accuracy) is detected
@@ -186,7 +187,8 @@ class MemorySink:
 class _Samples:
     """The sample schedule (k * sample_T, and the end) and the chunked hand-over: rows
     are written in place into the chunk (``slots``, ``commit``), a chunk of at most
-    ``chunk_rows`` rows (and never more than the run has), allocated when needed."""
+    ``chunk_rows`` rows (and never more than the run has still to come), allocated when
+    the first of its rows is due."""
 
     def __init__(self, sample_T, T_end, n_sig, sink, chunk_rows=SINK_CHUNK_ROWS):
         self.dT, self.T_end = sample_T, T_end
@@ -210,12 +212,16 @@ class _Samples:
     def time(self, k):
         return k * self.dT if k < self.n else self.T_end
 
-    def room(self):
-        """Rows left in the current chunk (a new one once the last was handed over)."""
+    def room(self, need=0):
+        """Rows left in the current chunk: a new one once the last was handed over, of
+        chunk_rows rows or the rows still to come (at least ``need``), whichever is
+        fewer (0: none to come)."""
         if self.bY is None:
-            self.bT = np.empty(self.chunk_rows)
-            self.bY = np.empty((self.chunk_rows, self.n_sig))
-        return self.chunk_rows - self.fill
+            size = min(self.chunk_rows, max(self.rows - self.k, need))
+            if size <= 0:
+                return 0
+            self.bT, self.bY = np.empty(size), np.empty((size, self.n_sig))
+        return len(self.bT) - self.fill
 
     def due(self, T1, limit):
         """Sample times up to T1 (at most ``limit`` of them), from the next one on: the
@@ -243,14 +249,14 @@ class _Samples:
         self.bT[self.fill:self.fill + n] = Ts
         self.fill += n
         self.k += n
-        if self.fill == self.chunk_rows:
+        if self.fill == len(self.bT):
             self.flush()
 
     def put(self, Ts, Ys):
         """Rows given whole (copied into the chunks)."""
         i = 0
         while i < len(Ts):
-            take = min(len(Ts) - i, self.room())
+            take = min(len(Ts) - i, self.room(len(Ts) - i))
             self.slots(take)[:] = Ys[i:i + take]
             self.commit(Ts[i:i + take])
             i += take
