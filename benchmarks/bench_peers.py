@@ -253,9 +253,10 @@ def bench_oscillators(table, repeat, sizes):
     out = {}
     for n in sizes:
         patch = parse_text(oscillator_patch(n), f"<{n} oscillators>")
-        t_comp, model = median_time(lambda: eai680.compile_patch(patch), 1 if n > 50 else repeat)
-        reps = 1 if n > 50 else repeat
-        t_run, res = median_time(lambda: simulate(model), reps)
+        # every size --repeat times (the median): N = 500 compiles in ~60 ms and runs in
+        # ~30 ms, and a single run's wall time varied by +-30 % on the shared machine
+        t_comp, model = median_time(lambda: eai680.compile_patch(patch), repeat)
+        t_run, res = median_time(lambda: simulate(model), repeat)
         r = Run(res)
         x = np.array([r.trace(f"x{k}") for k in range(n)])
         exact = oscillator_exact(r.t, n)
@@ -269,7 +270,7 @@ def bench_oscillators(table, repeat, sizes):
         m = model.values.machine
         t_rk, sol = median_time(lambda: solve_ivp(rhs, (0, OSC_UNTIL), y0, method="RK45",
                                                   t_eval=r.t, rtol=m["rtol"], atol=m["atol"]),
-                                reps)
+                                repeat)
         err_rk = float(np.max(np.abs(sol.y[:n] - exact)))
         label = f"N={n} ({model.n_sig} signals)"
         table.add("oscillators", f"{label} emulator compile", t_comp)
