@@ -479,6 +479,28 @@ def test_an_in_memory_trace_is_written_in_place_once(tmp_path, monkeypatch):
     assert peak < 1.25 * trace, (peak, trace)
 
 
+@pytest.mark.parametrize("text", [OSC.format(until=20.0), CHATTER], ids=["plain", "sliding"])
+def test_a_finished_runs_trace_is_freed_with_its_result(tmp_path, text):
+    """No reference cycle holds a run: dropping the result frees the trace at once,
+    without waiting for the garbage collector (a stepper keeping a closure over itself
+    held every finished trace until the next collection; at 48 MB a trace, the next
+    run then paid for fresh memory, 22 ms runs taking 75)."""
+    import gc
+    import weakref
+    from eai680.emulator.solver import simulate
+    model = eai680.compile_patch(_write(tmp_path, text))
+    gc.collect()
+    gc.disable()
+    try:
+        res = simulate(model)
+        assert text != CHATTER or res.chatter      # (the sliding flow was taken)
+        trace = weakref.ref(res.Y)
+        del res
+        assert trace() is None
+    finally:
+        gc.enable()
+
+
 def test_a_short_run_to_a_sink_holds_no_more_rows_than_it_has(tmp_path):
     """A sink's chunk is SINK_CHUNK_ROWS rows at most, and never more than the run."""
     from eai680.emulator import solver

@@ -401,7 +401,6 @@ class _Stepper:
         self.model, self.m = model, m
         self.circ = circ = Circuit(model)
         self.rhs = circ.deriv
-        self.outputs = self._circuit_outputs   # y alone (the rhs's, while sliding)
         self.sliding = None            # (Sliding, surface index, start T, d0, d1)
         self.regimes = {}              # bits.tobytes() -> Circuit latched so (most recent last)
         self.T_end = T_end
@@ -444,8 +443,14 @@ class _Stepper:
             j = int(np.argmax(self.lamps.counting()))
             self.halted = (self.names[self.amps[j]], 0.0)
 
-    def _circuit_outputs(self, x, out=None):
-        return self.circ.outputs(x, out)
+    def outputs(self, x, out=None):
+        """y alone at state x (the sliding flow's while sliding); ``out``, if given,
+        receives it. (A method, not a callable kept on the stepper: a bound method or a
+        closure over self stored on self is a reference cycle, which kept the finished
+        run, its trace among it, alive until the next garbage collection.)"""
+        if self.sliding is None:
+            return self.circ.outputs(x, out)
+        return _into(self.sliding[0].deriv(x)[1], out)
 
     def _evaluation_order(self):
         """Signals in the order the circuit computes them (the first bad one is the cause)."""
@@ -785,14 +790,12 @@ class _Stepper:
                 sl = Sliding(c0, c1, j, self.max_step)
                 self.sliding = (sl, j, self.T, rates[0], rates[1])
                 self.rhs = sl.deriv
-                self.outputs = lambda x, out=None: _into(sl.deriv(x)[1], out)
                 return
 
     def _end_slide(self, side=None):
         """Leave the sliding flow; side: the bit of the side it leaves to (None: keep)."""
         sl, j, T0, d0, d1 = self.sliding
         self.sliding = None
-        self.outputs = self._circuit_outputs
         if side is not None and bool(self.bits[j]) != side:
             self.bits = self.bits.copy()
             self.bits[j] = side
