@@ -122,10 +122,11 @@ class Gather:
         return out
 
     def peak(self, v):
-        """max |out[r, i]| over the rows r of ``apply(v)``, from v alone: |coef| times the
-        peak |v| of its source, exactly (|c v| rounds as |c| |v| does, and rounding is
-        monotonic), at a third of the cost when the map has three times more rows than
-        sources. NaN and 0 * inf come out as in the rows themselves."""
+        """max |out[r, i]| over the rows r of ``apply(v)`` (v: rows x sources), from v
+        alone: |coef| times the peak |v| of its source, exactly (|c v| rounds as |c| |v|
+        does, and rounding is monotonic); NaN and 0 * inf come out as in the rows. The
+        reduction runs over the sources, not the outputs (at N = 500 oscillators, 1,001
+        base values against 3,001 signals)."""
         return np.abs(self.coef) * np.abs(v).max(axis=0)[self.src]
 
 
@@ -180,10 +181,14 @@ def condense(lin, bits):
 
 def _over(row, sub):
     """A row over signals, as {base index: coefficient} (sub: signal -> its base row).
-    (A row of one input, the most common, in one comprehension: the same sums.)"""
+    (A row of one input, the most common, without the accumulation: the same sums.)"""
     if len(row) == 1:
         (s, c), = row
-        return {j: 0.0 + c * cj for j, cj in sub[s].items()}
+        src = sub[s]
+        if len(src) == 1:
+            (j, cj), = src.items()
+            return {j: 0.0 + c * cj}
+        return {j: 0.0 + c * cj for j, cj in src.items()}
     acc = {}
     for s, c in row:
         for j, cj in sub[s].items():

@@ -342,14 +342,6 @@ def _mismatch(bits, g):
     return np.where(bits, g < 0, g > 0)
 
 
-def _into(y, out):
-    """y, or y copied into out (when given) and out."""
-    if out is None:
-        return y
-    out[...] = y
-    return out
-
-
 def _golden_max(f, lo, hi):
     """Largest value of a unimodal f on [lo, hi] (golden-section search)."""
     u, v = hi - GOLDEN * (hi - lo), lo + GOLDEN * (hi - lo)
@@ -450,7 +442,11 @@ class _Stepper:
         run, its trace among it, alive until the next garbage collection.)"""
         if self.sliding is None:
             return self.circ.outputs(x, out)
-        return _into(self.sliding[0].deriv(x)[1], out)
+        y = self.sliding[0].deriv(x)[1]
+        if out is None:
+            return y
+        out[...] = y
+        return out
 
     def _evaluation_order(self):
         """Signals in the order the circuit computes them (the first bad one is the cause)."""
