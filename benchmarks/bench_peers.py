@@ -81,6 +81,18 @@ def median_time(fn, repeat):
     return statistics.median(ts), out
 
 
+def median_times(fns, repeat):
+    """([median wall seconds of each fn], [its last result]): the fns called in turn,
+    ``repeat`` rounds, so a change in the shared machine's load falls on all alike."""
+    ts, outs = [[] for _ in fns], [None] * len(fns)
+    for _ in range(repeat):
+        for i, fn in enumerate(fns):
+            t0 = time.perf_counter()
+            outs[i] = fn()
+            ts[i].append(time.perf_counter() - t0)
+    return [statistics.median(t) for t in ts], outs
+
+
 class Table:
     """Rows of one printed table: section, what, wall, evaluations, error, ratio."""
 
@@ -254,10 +266,10 @@ def bench_oscillators(table, repeat, sizes):
     for n in sizes:
         patch = parse_text(oscillator_patch(n), f"<{n} oscillators>")
         # every size --repeat times (the median): N = 500 compiles in ~60 ms and runs in
-        # ~30 ms, and a single run's wall time varied by +-30 % on the shared machine
+        # ~25 ms, and a single run's wall time varied by +-30 % on the shared machine;
+        # the emulator and RK45 take turns (median_times), so the ratio sees one load
         t_comp, model = median_time(lambda: eai680.compile_patch(patch), repeat)
-        t_run, res = median_time(lambda: simulate(model), repeat)
-        r = Run(res)
+        r = Run(simulate(model))      # (its sample times are RK45's t_eval)
         x = np.array([r.trace(f"x{k}") for k in range(n)])
         exact = oscillator_exact(r.t, n)
         err_emu = float(np.max(np.abs(x - exact)))
@@ -268,9 +280,10 @@ def bench_oscillators(table, repeat, sizes):
             return np.concatenate([vs, -w * w * xs - 2 * OSC_ZETA * w * vs])
         y0 = np.concatenate([np.full(n, OSC_X0), np.zeros(n)])
         m = model.values.machine
-        t_rk, sol = median_time(lambda: solve_ivp(rhs, (0, OSC_UNTIL), y0, method="RK45",
-                                                  t_eval=r.t, rtol=m["rtol"], atol=m["atol"]),
-                                repeat)
+        (t_run, t_rk), (res, sol) = median_times(
+            [lambda: simulate(model),
+             lambda: solve_ivp(rhs, (0, OSC_UNTIL), y0, method="RK45", t_eval=r.t,
+                               rtol=m["rtol"], atol=m["atol"])], repeat)
         err_rk = float(np.max(np.abs(sol.y[:n] - exact)))
         label = f"N={n} ({model.n_sig} signals)"
         table.add("oscillators", f"{label} emulator compile", t_comp)
