@@ -83,10 +83,13 @@ def median_time(fn, repeat):
 
 def median_times(fns, repeat):
     """([median wall seconds of each fn], [its last result]): the fns called in turn,
-    ``repeat`` rounds, so a change in the shared machine's load falls on all alike."""
+    ``repeat`` rounds, so a change in the shared machine's load falls on all alike. A
+    call's previous result is dropped before it, so every call starts alike (a 48 MB
+    trace still held makes the next run fault in fresh memory: 25 ms runs took 35-75)."""
     ts, outs = [[] for _ in fns], [None] * len(fns)
     for _ in range(repeat):
         for i, fn in enumerate(fns):
+            outs[i] = None
             t0 = time.perf_counter()
             outs[i] = fn()
             ts[i].append(time.perf_counter() - t0)
@@ -269,10 +272,11 @@ def bench_oscillators(table, repeat, sizes):
         # ~25 ms, and a single run's wall time varied by +-30 % on the shared machine;
         # the emulator and RK45 take turns (median_times), so the ratio sees one load
         t_comp, model = median_time(lambda: eai680.compile_patch(patch), repeat)
-        r = Run(simulate(model))      # (its sample times are RK45's t_eval)
-        x = np.array([r.trace(f"x{k}") for k in range(n)])
-        exact = oscillator_exact(r.t, n)
-        err_emu = float(np.max(np.abs(x - exact)))
+        r = Run(simulate(model))      # (untimed: its sample times are RK45's t_eval)
+        t_eval, evals = r.t.copy(), r.result.stats["rhs_evaluations"]
+        exact = oscillator_exact(t_eval, n)
+        err_emu = float(np.max(np.abs(np.array([r.trace(f"x{k}") for k in range(n)]) - exact)))
+        del r                         # (no trace held while the timed runs go)
         w = np.array([oscillator_omega(k, n) for k in range(n)])
 
         def rhs(t, y):
@@ -280,15 +284,15 @@ def bench_oscillators(table, repeat, sizes):
             return np.concatenate([vs, -w * w * xs - 2 * OSC_ZETA * w * vs])
         y0 = np.concatenate([np.full(n, OSC_X0), np.zeros(n)])
         m = model.values.machine
-        (t_run, t_rk), (res, sol) = median_times(
+        (t_run, t_rk), (_, sol) = median_times(
             [lambda: simulate(model),
-             lambda: solve_ivp(rhs, (0, OSC_UNTIL), y0, method="RK45", t_eval=r.t,
+             lambda: solve_ivp(rhs, (0, OSC_UNTIL), y0, method="RK45", t_eval=t_eval,
                                rtol=m["rtol"], atol=m["atol"])], repeat)
         err_rk = float(np.max(np.abs(sol.y[:n] - exact)))
         label = f"N={n} ({model.n_sig} signals)"
         table.add("oscillators", f"{label} emulator compile", t_comp)
-        table.add("oscillators", f"{label} emulator run", t_run, res.stats["rhs_evaluations"],
-                  err_emu, f"{t_run / t_rk:.1f}x RK45")
+        table.add("oscillators", f"{label} emulator run", t_run, evals, err_emu,
+                  f"{t_run / t_rk:.1f}x RK45")
         table.add("oscillators", f"{label} scipy RK45", t_rk, sol.nfev, err_rk)
         out[n] = (t_comp, t_run / t_rk)
     return out
