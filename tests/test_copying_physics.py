@@ -61,7 +61,7 @@ def _compare(case, extra, rtol_setting=None, tol=1e-6):
     assert not ref["radicand_negative"]
     bad = {k: v for k, v in worst.items() if not v <= tol}
     assert not bad, f"{case} {extra}: differences / full scale above {tol:g}: {bad}"
-    return worst
+    return worst, r
 
 
 @pytest.mark.parametrize("case,extra", CASES, ids=[f"{c}{'-' + '-'.join(f'{k}{v}' for k, v in e.items()) if e else ''}" for c, e in CASES])
@@ -71,8 +71,40 @@ def test_emulator_matches_unscaled_physics(case, extra):
 
 @pytest.mark.parametrize("rtol,tol", [(1e-6, 1e-4), (1e-10, 1e-7)])
 def test_agreement_follows_solver_tolerance(rtol, tol):
-    worst = _compare("B-retraction", {"e_o": 0.001, "omega": 300}, rtol_setting=rtol, tol=tol)
+    worst, _ = _compare("B-retraction", {"e_o": 0.001, "omega": 300}, rtol_setting=rtol,
+                        tol=tol)
     assert max(worst.values()) > 0  # the two solutions are genuinely independent
+
+
+# (steps, dips) the no-load cases took on explicit steps alone (noload-ramp also 247
+# rejected steps, step-noload 311), and the bound of Q_h's difference from the physics
+NO_LOAD = {"noload-ramp": (1395, 320), "step-noload": (1429, 157)}
+NO_LOAD_QH = 2e-6   # full scale; explicit steps alone: 2.8e-6 and 2.6e-6, now 1.2e-6, 1.3e-6
+
+
+@pytest.mark.parametrize("case", list(NO_LOAD))
+def test_no_load_stiffness_takes_implicit_steps(case):
+    """With no load the hole flow k sqrt|P_L| holds P_L near 0, pulling with an infinite
+    slope: explicit steps were held near 0.003 s by stability there, their interpolants
+    dipping across P_L = 0 at almost every step. The run detects the stiffness and takes
+    RODAS4 steps (noload-ramp: 765 steps, 3 dips; step-noload: 1,221 and 2), and Q_h,
+    the variable the stiffness touched, moves closer to the physics."""
+    worst, r = _compare(case, {})
+    st = r.result.stats
+    steps, dips = NO_LOAD[case]
+    assert st["steps"] <= 0.92 * steps and st["dips"] <= dips / 10
+    assert st["implicit_steps"] > 0
+    assert worst["Q_h"] * QH_FACTOR <= NO_LOAD_QH
+
+
+@pytest.mark.parametrize("case,until", [("B-extension", 0.4), ("step-A", 0.2),
+                                        ("C-retraction", None)])
+def test_loaded_cases_stay_on_explicit_steps(case, until):
+    """A load damps the piston and keeps P_L off 0: no implicit step. C-retraction is
+    mildly stiff (its explicit stability limit, 0.43 s, is near max_step, 0.5 s), too
+    little for implicit steps to pay (solver.IMPLICIT_GAIN)."""
+    r = eai680.run(PATCH, case=case, until=until)
+    assert r.result.stats.get("implicit_steps", 0) == 0
 
 
 def test_appendix_c_scaling_overloads_the_spool_error_amplifier():

@@ -269,17 +269,49 @@ A002 int in=A002, A001 rate=1e6 label=[fast/1]
 """  # slow = 0.1 T; fast' = -1e6 (fast + slow): a mode of time constant 1e-6 s
 
 
-def test_stiff_circuit_is_refused_early_naming_the_fast_element(tmp_path):
-    """Finishing 10 s would take ~3e6 explicit steps (13 minutes before, then a bare
-    step-count fault): refused within a few steps, with the element, the time constants
-    and what to do. 60 s bounds a run that is told to stop after ~30 steps."""
-    done = _cli_subprocess(["run", _write(tmp_path, STIFF.format(until=10)), "--out",
-                            str(tmp_path / "o")], timeout=60)
-    assert done.returncode == 2
-    msg = done.stderr.strip()
-    assert msg.startswith("run fault: A002 at T=")
-    assert "time constant of 1e-06 s" in msg and "against a run of 10 s" in msg
-    assert "more than max_steps = 1,000,000" in msg and "rescale time" in msg
+def test_stiff_circuit_runs_on_implicit_steps_naming_the_fast_element(tmp_path):
+    """Finishing 10 s explicitly would take ~3e6 steps on the stability boundary (the run
+    used to be refused): once stability holds the step, the run takes RODAS4 steps,
+    which only accuracy and max_step (0.01 s here: 1,000 steps) limit. The answer stays
+    within the default atol of the exact one, and the note names the fast element and
+    the switch."""
+    r = eai680.run(_write(tmp_path, STIFF.format(until=10)))
+    st = r.result.stats
+    assert st["implicit_steps"] > 900 and st["steps"] + st["rejected"] < 1200
+    T = r.T
+    np.testing.assert_allclose(r.trace("fast"), -0.1 * T + 1e-7 * (1 - np.exp(-1e6 * T)),
+                               rtol=0, atol=1e-10)
+    (note,) = r.result.notes
+    assert note.startswith("stiff circuit: A002 leads a mode with a time constant of 1e-06 s")
+    assert "linearly implicit (RODAS4) steps" in note
+
+
+STIFF_UNTIL_1 = """
+[machine]
+until = {until}
+sample = 0.001
+[elements]
+A001 int in=-1 rate=0.2 label=[ramp/1]
+P001 pot in=-1 k=0.2
+C01 cmp a=A001 b=P001
+P002 pot in=A002 k=0.001
+S01 switch in=A002 alt=P002 ctl=!C01
+P003 pot in=A003 k=1e-5
+A002 int in=S01, P003 rate=1e4 label=[fast/1]
+A003 int in=+1 rate=0.1 label=[drive/1]
+"""  # A002's loop has a time constant of 1e-4 s until C01 switches it to 0.1 s at T = 1
+
+
+def test_implicit_steps_end_with_the_stiffness(tmp_path):
+    """The 1e-4 s mode is stiff against max_step (0.01 s) until T = 1, then gone: the
+    run steps implicitly before, and explicitly again a few steps after (the 3 s more
+    of a run to 4 s add NONSTIFF_STEPS or so implicit steps, against ~300 steps)."""
+    runs = [eai680.run(_write(tmp_path, STIFF_UNTIL_1.format(until=u))).result.stats
+            for u in (1, 4)]
+    short, long_ = runs
+    assert short["implicit_steps"] >= 50
+    assert long_["steps"] - short["steps"] >= 250
+    assert long_["implicit_steps"] - short["implicit_steps"] <= 2 * dopri.NONSTIFF_STEPS
 
 
 def test_stiff_run_within_budget_is_right_and_noted(tmp_path):

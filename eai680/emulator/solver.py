@@ -63,9 +63,10 @@ from typing import Protocol
 import numpy as np
 
 from ..errors import RunFault, UsageError
+from . import rosenbrock
 from .circuit import Circuit, peak_rows
-from .dopri import (STABILITY_LIMIT, UNDERFLOW, StepControl, StiffnessTest, dense, dense_many,
-                    dp_step, jacobian)
+from .dopri import (NONSTIFF_STEPS, STABILITY_LIMIT, UNDERFLOW, StepControl, StiffnessTest, dense,
+                    dense_many, dp_step, jacobian)
 from .sliding import Sliding, pushes_back, slides
 
 __all__ = ["simulate", "RunResult", "Overload", "Chatter", "SampleSink", "MemorySink", "trace_rows"]
@@ -96,6 +97,16 @@ REGIME_CACHE = 32        # circuits kept latched, one per regime (a sliding flow
                          # and condenses the rows of a regime that circuit has not seen);
                          # the copying patch's cases visit up to ~30, counting the sliding
                          # test's neighbours (8 re-latched 113-217 times a run)
+IMPLICIT_GAIN = 4.0      # switch to the implicit method (rosenbrock.py) only where it lets
+                         # the step grow past this many times the explicit stability limit
+                         # (max_step bounds the gain): a RODAS4 step costs about two explicit
+                         # ones (a Jacobian in one batched call, the solves) and is of lower
+                         # order; C-retraction's mild stiffness (limit 0.43 s, max_step 0.5 s)
+                         # stays explicit, the no-load cases' (0.05 s and falling) does not
+EXPLICIT_MARGIN = 0.5    # back to the explicit method after NONSTIFF_STEPS implicit steps
+                         # whose next step is this far inside its stability limit (h rho <
+                         # EXPLICIT_MARGIN * STABILITY_LIMIT), so it does not at once hover
+                         # on the boundary again
 _NONE = np.zeros(0)
 _TINY = np.finfo(float).tiny
 
@@ -421,9 +432,13 @@ class _Stepper:
         self.events, self.chatter, self.notes = [], [], []
         self.flip_times = {}
         self.halted = None
-        self.stats = {"steps": 0, "rejected": 0, "events": 0, "dips": 0}
+        self.stats = {"steps": 0, "rejected": 0, "events": 0, "dips": 0, "implicit_steps": 0}
         self.stiff = StiffnessTest()
         self.stiff_told = False
+        self.implicit = False          # stepping with RODAS4 (rosenbrock.py) while stiff
+        self.J = None                  # its Jacobian at the current state (None: not yet)
+        self.explicit_ok = 0           # implicit steps in a row that an explicit one could take
+        self.grow = StepControl.accepted
         self.progress = progress
         self.t0 = time.monotonic()
         self.has_domain = bool(circ.domain_margins(y0, True))
@@ -849,17 +864,31 @@ class _Stepper:
         return "; is the circuit unstable or the tolerance too tight?"
 
     def _stiffness(self):
-        """Called once the step is held by stability: name the fast mode; refuse the run
-        if finishing it would exceed the step budget."""
+        """Called when the step is held by stability: switch to the implicit method where
+        it pays (IMPLICIT_GAIN); else name the fast mode once and refuse the run if
+        finishing it would exceed the step budget."""
+        fast, need, msg, rho = self._stiff_mode()
+        if IMPLICIT_GAIN * STABILITY_LIMIT / rho < self.max_step:
+            self.implicit, self.J, self.explicit_ok = True, None, 0
+            self.grow = rosenbrock.next_step
+            self.stats["implicit_from"] = self.stats.get("implicit_from", 0) + 1
+            if not self.stiff_told:
+                self.stiff_told = True
+                self.notes.append(msg.split(" and the rest of the run")[0] + (
+                    f": from T={self.T:.6g} s the run takes linearly implicit (RODAS4) "
+                    "steps wherever the circuit is that stiff"))
+            return
+        if self.stiff_told:
+            return
         self.stiff_told = True
-        fast, need, msg = self._stiff_mode()
         self.notes.append(msg)
         if self.stats["steps"] + self.stats["rejected"] + need > self.max_steps:
             over = f"{_count(need)} steps, more than max_steps = {_count(self.max_steps)}."
             raise self.fault(fast, self.T, msg.replace(f"{_count(need)} steps.", over))
 
     def _stiff_mode(self):
-        """(element, steps the rest of the run needs, message) of the fastest mode."""
+        """(element, steps the rest of the run needs, message, |lambda|) of the fastest
+        mode."""
         J = jacobian(self.rhs, self.x)
         self.nfev += 2 * len(self.x)
         lam, vec = np.linalg.eig(J)
@@ -878,13 +907,13 @@ class _Stepper:
                "ran at x1 and x10 (faster only for repetitive operation): rescale time so "
                f"that this mode runs at such a rate, or, if it settles at once on the scale "
                f"of the run, replace the loop through {fast} by its static value")
-        return fast, need, msg
+        return fast, need, msg, mag[k]
 
     # ----------------------------------------------------------------- loop
     def _accepted(self, h, err, K, x1, out1):
         """The bookkeeping of an accepted step; returns the next h (None: the run halted)."""
         x, T = self.x, self.T
-        h_next = StepControl.accepted(h, err)
+        h_next = self.grow(h, err)
         xm = dense(x, h, K, 0.5)
         outm = self.rhs(xm)
         self.nfev += 1
@@ -946,31 +975,63 @@ class _Stepper:
         while self.T < T_end * (1 - END_RTOL) and self.halted is None:
             self._budget()
             h = min(h, self.max_step, T_end - self.T)
-            x1, K, out1, x6 = dp_step(self.rhs, self.x, self.f0, h,
-                                      self.circ.dx if self.sliding is None else None)
-            self.nfev += 6
-            err = self.ctl.error(self.x, x1, K, h)
+            if self.implicit:
+                x1, K, out1, err = self._implicit_step(h)
+            else:
+                x1, K, out1, x6 = dp_step(self.rhs, self.x, self.f0, h,
+                                          self.circ.dx if self.sliding is None else None)
+                self.nfev += 6
+                err = self.ctl.error(self.x, x1, K, h)
             if not err <= 1.0:
                 self.stats["rejected"] += 1
-                h = StepControl.rejected(h, err)
+                h = rosenbrock.next_step(h, err) if self.implicit else StepControl.rejected(h, err)
                 if StepControl.too_small(h, self.T):
                     self._underflow(K, out1)
                 continue
             self.stats["steps"] += 1
-            if not self.stiff_told and self.stiff.update(h, K, x1, x6):
+            if self.implicit:
+                self.stats["implicit_steps"] += 1
+            elif self.stiff.update(h, K, x1, x6):
                 self._stiffness()
+            J = self.J
             h_next = self._accepted(h, err, K, x1, out1)
+            self.J = None
             if h_next is None:
                 break
             h = h_next
+            if self.implicit and J is not None:
+                self._leave_implicit(J, h)
         return self._result()
+
+    def _implicit_step(self, h):
+        """A RODAS4 step (x1, K, out1, err), its Jacobian taken once per state (kept
+        for the retries of a rejected step)."""
+        dx = self.circ.dx if self.sliding is None else (lambda X: self.rhs(X)[0])
+        if self.J is None:
+            self.J = rosenbrock.jacobian(dx, self.x)
+            self.nfev += 2 * len(self.x)
+        x1, K, out1, e = rosenbrock.ros_step(dx, self.rhs, self.x, self.f0, self.J, h)
+        self.nfev += 6
+        return x1, K, out1, rosenbrock.error(e, self.x, x1, self.ctl.rtol, self.ctl.atol)
+
+    def _leave_implicit(self, J, h):
+        """Back to explicit steps once NONSTIFF_STEPS implicit steps in a row would be
+        well inside the explicit stability limit (EXPLICIT_MARGIN)."""
+        rho = np.max(np.abs(np.linalg.eigvals(J)), initial=0.0)
+        if h * rho < EXPLICIT_MARGIN * STABILITY_LIMIT:
+            self.explicit_ok += 1
+        else:
+            self.explicit_ok = 0
+        if self.explicit_ok >= NONSTIFF_STEPS:
+            self.implicit, self.grow = False, StepControl.accepted
+            self.stiff = StiffnessTest()
 
     def _underflow(self, K, out1):
         """The step cannot shrink further: say why (an output running away, if one is)."""
         self._runaway(self.T, out1[1])
         self._runaway(self.T, self.y_prev)
         if len(self.x):
-            fast, need, msg = self._stiff_mode()
+            fast, need, msg, _ = self._stiff_mode()
             if need > (self.T_end - self.T) / (UNDERFLOW * max(1.0, self.T)):
                 raise self.fault(fast, self.T, msg)   # a mode too fast to step over at all
         raise self.fault("solver", self.T, "step size underflow: the circuit cannot be "
