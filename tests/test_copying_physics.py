@@ -40,6 +40,8 @@ CASES = [
     ("step-noload", {}),                                   # .06 in step, no load
     ("step-A", {"P_s": 500}),                              # .03 in step under load
     ("noload-ramp", {}),
+    ("noload-ramp", {"P_s": 1000}),   # at rest P_L within 1e-12 MU of 0: the implicit steps
+                                      # overshot across it (solver._overshoots)
 ]
 
 

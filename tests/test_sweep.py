@@ -111,7 +111,9 @@ def test_no_load_variants_keep_the_single_runs_dips(patches_dir):
         single = eai680.run(patch, case="noload-ramp", set={"P_s": ps})
         batch, model = sw.runs[v], single.model
         assert batch.stats["events"] <= single.result.stats["events"] + 10
-        assert batch.stats["dips"] > 50 and single.result.stats["dips"] > 50
+        # the batch stays on explicit steps, and dips; the single run's stiff stretch is
+        # on implicit steps (docs/SWEEPS.md)
+        assert batch.stats["dips"] > 50 and single.result.stats["implicit_steps"] > 0
         chain = np.isin(model.signals, SQRT_CHAIN)
         assert_allclose(batch.T, single.T, rtol=0, atol=1e-12)
         for cols, tol in ((~chain, TOL_MU), (chain, SQRT_TOL_MU)):

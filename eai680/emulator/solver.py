@@ -977,6 +977,8 @@ class _Stepper:
             h = min(h, self.max_step, T_end - self.T)
             if self.implicit:
                 x1, K, out1, err = self._implicit_step(h)
+                if err <= 1.0 and self._overshoots(h, K):
+                    err = np.inf          # retried at SHRINK_MIN of the step
             else:
                 x1, K, out1, x6 = dp_step(self.rhs, self.x, self.f0, h,
                                           self.circ.dx if self.sliding is None else None)
@@ -1013,6 +1015,21 @@ class _Stepper:
         x1, K, out1, e = rosenbrock.ros_step(dx, self.rhs, self.x, self.f0, self.J, h)
         self.nfev += 6
         return x1, K, out1, rosenbrock.error(e, self.x, x1, self.ctl.rtol, self.ctl.atol)
+
+    def _overshoots(self, h, K):
+        """True when an implicit step's interpolant is across a surface already at
+        DIP_MIN_THETA while the field there pushes it back: a step from on the surface
+        (just after its event) that a pull too steep for its Jacobian carried across
+        (sqrt|P_L| with P_L at rest within atol of 0). Taken as a crossing it flips the
+        bits back and forth at every step until the Zeno check stops the run; a dip so
+        early cannot end the step (it must make progress): the step is retried smaller."""
+        if not len(self.bits) or self.sliding is not None:
+            return False
+        xs = dense(self.x, h, K, DIP_MIN_THETA)
+        f, y, aux, rd = self.rhs(xs)
+        self.nfev += 1
+        across = _mismatch(self.bits, self.circ.surface_values(y, aux, rd))
+        return bool(across.any()) and pushes_back(self.circ, xs, f, self.bits, across)
 
     def _leave_implicit(self, J, h):
         """Back to explicit steps once NONSTIFF_STEPS implicit steps in a row would be
