@@ -104,7 +104,8 @@ def test_no_load_variants_keep_the_single_runs_dips(patches_dir):
     each as two events (254 and 525 events against the single runs' 20). The signals
     outside the square-root chain (P_L, Y_c, ...) agree within TOL_MU; the chain, whose
     step sequences part by rounding, within SQRT_TOL_MU; the events are the single
-    run's, except where a parted step sequence adds a flip and its flip back (a few)."""
+    run's, except where a parted step sequence adds a flip and its flip back (a few). The
+    single run takes implicit steps where the case is stiff, the batch explicit ones."""
     patch = str(patches_dir / "copying_system.patch")
     sw = eai680.sweep(patch, case="noload-ramp", vary={"P_s": [900, 1000]}, traces=True)
     for v, ps in enumerate((900, 1000)):

@@ -290,8 +290,10 @@ def summary(run, stats: LabelStats | None = None, verbose: bool = False) -> str:
              f"computer time (B_s = {m.time_scale:g})"]
     if verbose:
         s = run.result.stats
-        lines.append(f"solver: {s['steps']} steps, {s['rejected']} rejected, {s['events']} "
-                     f"events, {s.get('dips', 0)} dips (not crossings), "
+        implicit = (f" ({s['implicit_steps']} implicit, RODAS4)"
+                    if s.get("implicit_steps") else "")
+        lines.append(f"solver: {s['steps']} steps{implicit}, {s['rejected']} rejected, "
+                     f"{s['events']} events, {s.get('dips', 0)} dips (not crossings), "
                      f"{s['rhs_evaluations']} circuit evaluations")
     lay = st.layout
     for j, name in enumerate(lay.label_names):

@@ -1,7 +1,8 @@
-"""The stepper: Dormand-Prince 5(4) with error control, dense output and located events.
+"""The stepper: Dormand-Prince 5(4) with error control, dense output and located events,
+RODAS4 where the circuit is stiff.
 
-The contract of ``simulate`` (the method itself is in dopri.py, the sliding flow in
-sliding.py):
+The contract of ``simulate`` (the methods themselves are in dopri.py and rosenbrock.py,
+the sliding flow in sliding.py):
 
 1. State. Computer time T, the integrator state x, the latched regime bits (comparator
    states, limiter and clip corners, absolute-value signs) and f0 = dx/dT at (T, x).
@@ -49,9 +50,18 @@ sliding.py):
    run that it fits (MEMORY_TRACE_BYTES).
 8. Budget. A run stops with a fault beyond the machine's max_steps steps (accepted,
    rejected and located events) or max_wall seconds of wall time, and at once when
-   max_step leaves it more steps to take than that. Stiffness (steps held by stability, not accuracy) is detected
-   after a few steps; the fault or note names the fast element, the time constants and
-   what to do. A progress callback, if given, is called every PROGRESS_STEPS steps.
+   max_step leaves it more steps to take than that. A progress callback, if given, is
+   called every PROGRESS_STEPS steps.
+9. Stiffness. Explicit steps held by stability, not accuracy (``StiffnessTest``) are
+   detected after a few steps; the note names the fast element and its time constant.
+   Where implicit steps may grow past IMPLICIT_GAIN times the explicit stability limit
+   (max_step bounds the gain), the run goes on with RODAS4 steps (rosenbrock.py, its
+   interpolant in the same dense-output form, so items 3 to 7 hold as they are), back
+   to explicit ones once NONSTIFF_STEPS implicit steps in a row are well inside the
+   explicit limit (EXPLICIT_MARGIN). An implicit step that leaves a surface it starts
+   on at once while the field pushes it back is retried smaller (``_overshoots``).
+   Otherwise a run that the explicit limit would take past max_steps is refused at
+   once, naming the fast element, the time constants and what to do.
 """
 from __future__ import annotations
 
