@@ -109,10 +109,11 @@ REGIME_CACHE = 32        # circuits kept latched, one per regime (a sliding flow
                          # test's neighbours (8 re-latched 113-217 times a run)
 IMPLICIT_GAIN = 4.0      # switch to the implicit method (rosenbrock.py) only where it lets
                          # the step grow past this many times the explicit stability limit
-                         # (max_step bounds the gain): a RODAS4 step costs about two explicit
-                         # ones (a Jacobian in one batched call, the solves) and is of lower
-                         # order; C-retraction's mild stiffness (limit 0.43 s, max_step 0.5 s)
-                         # stays explicit, the no-load cases' (0.05 s and falling) does not
+                         # (max_step bounds the gain): a RODAS4 step costs about three
+                         # explicit ones (measured on the copying patch: 130 us against 43 us;
+                         # the batched difference Jacobian alone 46 us) and is of lower order;
+                         # C-retraction's mild stiffness (limit 0.43 s, max_step 0.5 s) stays
+                         # explicit, the no-load cases' (0.05 s and falling) does not
 EXPLICIT_MARGIN = 0.5    # back to the explicit method after NONSTIFF_STEPS implicit steps
                          # whose next step is this far inside its stability limit (h rho <
                          # EXPLICIT_MARGIN * STABILITY_LIMIT), so it does not at once hover
@@ -877,16 +878,14 @@ class _Stepper:
         """Called when the step is held by stability: switch to the implicit method where
         it pays (IMPLICIT_GAIN); else name the fast mode once and refuse the run if
         finishing it would exceed the step budget."""
-        fast, need, msg, rho = self._stiff_mode()
-        if IMPLICIT_GAIN * STABILITY_LIMIT / rho < self.max_step:
+        fast, need, msg, implicit = self._stiff_mode(switch=True)
+        self.stiff = StiffnessTest()          # (counted afresh for the next time)
+        if implicit:
             self.implicit, self.J, self.explicit_ok = True, None, 0
             self.grow = rosenbrock.next_step
-            self.stats["implicit_from"] = self.stats.get("implicit_from", 0) + 1
             if not self.stiff_told:
                 self.stiff_told = True
-                self.notes.append(msg.split(" and the rest of the run")[0] + (
-                    f": from T={self.T:.6g} s the run takes linearly implicit (RODAS4) "
-                    "steps wherever the circuit is that stiff"))
+                self.notes.append(msg)
             return
         if self.stiff_told:
             return
@@ -896,9 +895,10 @@ class _Stepper:
             over = f"{_count(need)} steps, more than max_steps = {_count(self.max_steps)}."
             raise self.fault(fast, self.T, msg.replace(f"{_count(need)} steps.", over))
 
-    def _stiff_mode(self):
-        """(element, steps the rest of the run needs, message, |lambda|) of the fastest
-        mode."""
+    def _stiff_mode(self, switch=False):
+        """(element, steps the rest of the run needs, message, implicit) of the fastest
+        mode; with ``switch``, implicit is whether implicit steps pay (IMPLICIT_GAIN),
+        and the message then says the run goes on with them."""
         J = jacobian(self.rhs, self.x)
         self.nfev += 2 * len(self.x)
         lam, vec = np.linalg.eig(J)
@@ -912,12 +912,17 @@ class _Stepper:
         need = (self.T_end - self.T) * mag[k] / STABILITY_LIMIT
         msg = (f"stiff circuit: {fast} leads a mode with a time constant of {tau_f:.3g} s of "
                f"computer time (t: {tau_f / self.ts:.3g} s) against {against}, so stability "
-               f"holds each explicit step near {STABILITY_LIMIT * tau_f:.2g} s and the rest "
-               f"of the run needs about {_count(need)} steps. The real machine's integrators "
+               f"holds each explicit step near {STABILITY_LIMIT * tau_f:.2g} s")
+        if switch and IMPLICIT_GAIN * STABILITY_LIMIT / mag[k] < self.max_step:
+            msg += (f": from T={self.T:.6g} s the run takes linearly implicit (RODAS4) steps "
+                    "wherever the circuit is that stiff")
+            return fast, need, msg, True
+        msg += (f" and the rest of the run needs about {_count(need)} steps. The real "
+                "machine's integrators "
                "ran at x1 and x10 (faster only for repetitive operation): rescale time so "
                f"that this mode runs at such a rate, or, if it settles at once on the scale "
                f"of the run, replace the loop through {fast} by its static value")
-        return fast, need, msg, mag[k]
+        return fast, need, msg, False
 
     # ----------------------------------------------------------------- loop
     def _accepted(self, h, err, K, x1, out1):
