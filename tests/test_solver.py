@@ -315,9 +315,9 @@ def test_implicit_steps_end_with_the_stiffness(tmp_path):
 
 
 def test_stiff_run_within_budget_is_right_and_noted(tmp_path):
-    """fast = -0.1 T + 1e-7 (1 - exp(-1e6 T)) (exact) within the default atol (1e-10 MU,
-    which the ~10 us of fast transient and ~600 steps on the stability boundary use up);
-    the run says it was stiff."""
+    """fast = -0.1 T + 1e-7 (1 - exp(-1e6 T)) (exact) within the default atol (1e-10 MU;
+    measured 2e-15: the ~10 us of fast transient on explicit steps, the rest on implicit
+    ones once the stiffness is detected); the run says it was stiff."""
     r = eai680.run(_write(tmp_path, STIFF.format(until=0.002)))
     T = r.T
     np.testing.assert_allclose(r.trace("fast"), -0.1 * T + 1e-7 * (1 - np.exp(-1e6 * T)),
