@@ -95,6 +95,9 @@ SQRT_TOL_MU = 1e-4   # the chains' rounding sensitivity: P_L sits within ~1e-9 M
                      # where sqrt moves ~3e-5 MU for a 1e-9 change; a single run with P_s
                      # moved by 1e-11 of itself moves the first chain 2.7e-5 MU (P_L 4e-8 MU),
                      # and gamma2 peaks at a sign switch of P_L, whose instant moves with it
+EXTRA_EVENTS = 20    # located crossings of P_L's sign a parted step sequence adds, most
+                     # flipped back at once: measured 3 and 10 (the level-by-level batch),
+                     # 5 and 16 (the condensed one); the dips taken for events added 234 and 505
 
 
 def test_no_load_variants_keep_the_single_runs_dips(patches_dir):
@@ -104,14 +107,15 @@ def test_no_load_variants_keep_the_single_runs_dips(patches_dir):
     each as two events (254 and 525 events against the single runs' 20). The signals
     outside the square-root chain (P_L, Y_c, ...) agree within TOL_MU; the chain, whose
     step sequences part by rounding, within SQRT_TOL_MU; the events are the single
-    run's, except where a parted step sequence adds a flip and its flip back (a few). The
-    single run takes implicit steps where the case is stiff, the batch explicit ones."""
+    run's, except where a parted step sequence adds a flip and its flip back (a few:
+    EXTRA_EVENTS). The single run takes implicit steps where the case is stiff, the batch
+    explicit ones."""
     patch = str(patches_dir / "copying_system.patch")
     sw = eai680.sweep(patch, case="noload-ramp", vary={"P_s": [900, 1000]}, traces=True)
     for v, ps in enumerate((900, 1000)):
         single = eai680.run(patch, case="noload-ramp", set={"P_s": ps})
         batch, model = sw.runs[v], single.model
-        assert batch.stats["events"] <= single.result.stats["events"] + 10
+        assert batch.stats["events"] <= single.result.stats["events"] + EXTRA_EVENTS
         # the batch stays on explicit steps, and dips; the single run's stiff stretch is
         # on implicit steps (docs/SWEEPS.md)
         assert batch.stats["dips"] > 50 and single.result.stats["implicit_steps"] > 0
@@ -326,6 +330,52 @@ def test_batch_evaluation_is_each_variants_circuit(patches_dir):
             for j, v in enumerate(rows):
                 c = bc.circs[v]
                 want = c.deriv(x[v])
-                for got, exp in zip((dx[j], y[j], aux[j], rd[j]), want):
+                # the batch's aux holds the raw outputs of bc.nl_sig, the circuit's aux
+                # every signal, zero where there is no raw output
+                assert not np.delete(want[2], bc.nl_sig).any()
+                for got, exp in zip((dx[j], y[j], aux[j], rd[j]),
+                                    (want[0], want[1], want[2][bc.nl_sig], want[3])):
                     assert_allclose(got, exp, rtol=1e-12, atol=1e-12)
                 assert_allclose(sv[j], c.surface_values(*want[1:]), rtol=1e-12, atol=1e-12)
+
+
+def test_regime_batch_rows_are_its_own_maps(patches_dir):
+    """The rows a batch stacks per variant (Regime.batch_rows) are the regime's own
+    condensed maps: its port rows reproduce the ports its laws read, F every signal,
+    D the raw integrator inputs and Dop the derivatives, at random states and bits."""
+    patch = eai680.load(str(patches_dir / "copying_system.patch"))
+    from eai680.emulator.circuit import Circuit
+    c = Circuit(eai680.compile_patch(patch, case="appendix-c", set={"omega": 150}))
+    rng = np.random.default_rng(5)
+    for trial in range(4):
+        c.set_bits(rng.integers(0, 2, len(c.off0)).astype(bool))
+        x = rng.uniform(-0.6, 0.6, c.n_int)
+        b = c.base(x).copy()
+        *ports, F, D, Dop = c.reg.batch_rows()
+        assert len(ports) == len(c.reg.steps) > 0
+        for rows, (known, calls) in zip(ports, c.reg.batch_layout()):
+            u = rows.apply(b[:known])
+            for g, parts, out in calls:
+                assert_allclose(g.law(*[u[p] for p in parts]), b[out], rtol=1e-12, atol=1e-12)
+        dx, y, aux, rd = c.deriv(x)
+        for rows, want in ((F, y), (D, rd), (Dop, dx)):
+            assert_allclose(rows.apply(b), want, rtol=1e-12, atol=1e-12)
+
+
+def test_sweep_leaves_the_garbage_collector_as_it_was(patches_dir):
+    """The sweep holds the collector off while compiling and freezes what it compiled
+    while the batch runs; afterwards (also after bad input) it is as it was."""
+    import gc
+    patch = str(patches_dir / "bouncing_ball.patch")
+    assert gc.isenabled() and gc.get_freeze_count() == 0
+    eai680.sweep(patch, vary={"h": [0.5, 0.7]}, until=0.5)
+    assert gc.isenabled() and gc.get_freeze_count() == 0
+    with pytest.raises(eai680.UsageError):
+        eai680.sweep(patch, vary={"rtol": [2.0, 3.0]})
+    assert gc.isenabled() and gc.get_freeze_count() == 0
+    gc.disable()
+    try:
+        eai680.sweep(patch, vary={"h": [0.5]}, until=0.5)
+        assert not gc.isenabled()
+    finally:
+        gc.enable()

@@ -1,18 +1,25 @@
-"""A sweep's circuit: the variants of one patch evaluated together, one numpy operation
-per level for all of them.
+"""A sweep's circuit: the variants of one patch evaluated together, a few numpy
+operations per map for all of them.
 
 The variants of a batch share their structure (signals, levels, groups, surfaces,
 integrators; ``structure`` is the key) and differ in their numbers and in their latched
 regime bits. Each variant keeps its own Circuit (circuit.py): when its bits change, that
-Circuit condenses its linear maps and latches its groups exactly as in a single run, and
-the batch copies the result into its row of the stacked arrays:
+Circuit latches its groups and condenses its regime exactly as in a single run
+(circuit.Regime: every signal a row over the base values [+1, the states, the raw
+nonlinear outputs]), and the batch copies the result into its column of the stacked
+arrays:
 
-* per level, the condensed linear rows over the union of the variants' patterns
-  (``Union``: coefficients (entries, variants), a zero where a variant has no entry;
-  the signals are held signal-major, (signals, variants), so a gather copies whole rows);
-* the integrator inputs D and the surface rows S the same way, offsets (variants, n_surf);
+* the regime's maps (``Regime.batch_rows``): per level with nonlinear groups the rows
+  of the ports those groups read, then F (every signal), D (the raw integrator inputs)
+  and Dop (the derivatives), each a ``Union`` over the variants' patterns
+  (coefficients (entries, variants), a zero where a variant has no entry); the base
+  and the signals are held signal-major, (values, variants), so a gather copies whole
+  rows. A stage of a step is the ports, the laws and Dop; the signals (F) are computed
+  only where y is needed (the end and middle of a step, samples, searches);
+* the surface rows S the same way, over [y, the raw nonlinear outputs, rd], offsets
+  (variants, n_surf);
 * per nonlinear group, the arrays its kind declares in ``Group.VARIANT``, stacked on a
-  leading variant axis; the kind's own evaluation broadcasts over it.
+  leading variant axis; the kind's own law broadcasts over it.
 
 Every evaluation takes a ``Part``: the arrays of the variants of each row of the state
 (all of them, or a subset in any order with repeats, for the event, overload and sample
@@ -26,7 +33,7 @@ import copy
 import numpy as np
 
 from ..blocks.kind import ONE
-from .circuit import Circuit
+from .circuit import Circuit, Regime, Rows
 
 
 def structure(model, circ):
@@ -44,7 +51,7 @@ def structure(model, circ):
             model.values.machine["clip"], tuple(groups))
 
 SCRATCH_BYTES = 256 << 20  # scratch arrays kept (by owner and shape) before starting afresh
-Y_TAG, AUX_TAG, EXT_TAG = "y", "aux", "ext"   # owners of the evaluation's scratch arrays
+EXT_TAG, BASE_TAG = "ext", "base"   # owners of the evaluation's scratch arrays
 
 
 class Union:
@@ -53,10 +60,13 @@ class Union:
     Signal-major: ``coef`` is (entries, variants) and the values an apply reads are
     (sources, rows), so a gather takes whole contiguous rows of the batch. The entries
     are kept in layers: layer 0 holds one entry of every row (a zero coefficient on the
-    +1 reference for a row no variant has an entry in), in row order; layer k the k-th
-    entry of the rows that have one. A row sum is then a few whole-array adds (bincount
-    and reduceat are slow across the variant axis). A key no variant uses any longer is
-    dropped at the next re-layout.
+    +1 reference for a row no variant has an entry in); layer k the k-th entry of the
+    rows that have one. A row sum is then a few whole-array adds (bincount and reduceat
+    are slow across the variant axis). The rows are held in the order of their number of
+    entries, most first (``perm``: held position -> row), so layer k adds onto the first
+    rows, a slice: an indexed add costs about three times as much (measured on the
+    copying system's first level). A key no variant uses any longer is dropped at the
+    next re-layout.
     """
 
     def __init__(self, n_rows, n_var):
@@ -72,38 +82,50 @@ class Union:
         for k in sorted(order):
             rank[k] = rank[last] + 1 if last is not None and k[0] == last[0] else 0
             last = k
-        order.sort(key=lambda k: (rank[k], k[0]))
+        count = {}
+        for k in order:
+            count[k[0]] = max(count.get(k[0], 0), rank[k] + 1)
+        perm = sorted(range(self.n_rows), key=lambda i: -count[i])
+        pos = {r: j for j, r in enumerate(perm)}
+        self.perm = np.array(perm, dtype=int)
+        self.pos = np.argsort(self.perm)       # row -> its held position
+        self.sorted = perm == list(range(self.n_rows))
+        order.sort(key=lambda k: (rank[k], pos[k[0]]))
         self.keys = order
         self.coef = np.zeros((len(order), self.n_var))
         at = [j for j, k in enumerate(order) if k in live]
         self.coef[at] = coef[[live[order[j]] for j in at]]
         self.slot = {k: i for i, k in enumerate(order)}
+        self._slots = {}          # a Rows pattern -> the slots of its entries (this layout)
         self.src = np.array([k[1] for k in order], dtype=int)
-        self.layers = []          # (entry slice, its rows, or None for all rows), k >= 1
+        self.layers = []          # (entry slice, how many of the first held rows), k >= 1
         start = self.n_rows
         for n in range(1, max(rank.values(), default=0) + 1):
-            rows = [k[0] for k in order[start:] if rank[k] == n]
-            stop = start + len(rows)
-            self.layers.append((slice(start, stop), None if len(rows) == self.n_rows
-                                else np.array(rows, dtype=int)))
+            stop = start + sum(1 for k in order[start:] if rank[k] == n)
+            self.layers.append((slice(start, stop), stop - start))
             start = stop
         self.packed = False       # BatchCircuit._pack re-points coef into its block
 
     def put(self, v, rows):
-        """Variant v's rows become ``rows`` (a circuit.Rows)."""
-        keys = list(zip(rows.row.tolist(), rows.src.tolist()))
-        new = [k for k in dict.fromkeys(keys) if k not in self.slot]
-        if new:
-            self.coef[:, v] = 0.0     # v's old entries leave: a key only v had may go
-            self._layout(self.keys + new, np.concatenate(
-                (self.coef, np.zeros((len(new), self.n_var)))), set(keys))
-        col = np.zeros(len(self.keys))
-        np.add.at(col, [self.slot[k] for k in keys], rows.coef)
-        self.coef[:, v] = col
+        """Variant v's rows become ``rows`` (a circuit.Rows). The variants of a regime
+        share its pattern, so its slots are looked up once per layout."""
+        pattern = rows.row.tobytes() + rows.src.tobytes()
+        slots = self._slots.get(pattern)
+        if slots is None:
+            keys = list(zip(rows.row.tolist(), rows.src.tolist()))
+            new = [k for k in dict.fromkeys(keys) if k not in self.slot]
+            if new:
+                self.coef[:, v] = 0.0     # v's old entries leave: a key only v had may go
+                self._layout(self.keys + new, np.concatenate(
+                    (self.coef, np.zeros((len(new), self.n_var)))), set(keys))
+            slots = self._slots[pattern] = np.array([self.slot[k] for k in keys], dtype=int)
+        # (a row's repeated entries summed in their order, as np.add.at would)
+        self.coef[:, v] = np.bincount(slots, rows.coef, len(self.keys))
 
-    def apply(self, vals, coef, work=None):
-        """The rows at ``vals`` (sources, b) with ``coef`` (entries, b): (n_rows, b).
-        With ``work`` (BatchCircuit.scratch) the result is a view of a scratch array,
+    def apply(self, vals, coef, work=None, held=False):
+        """The rows at ``vals`` (sources, b) with ``coef`` (entries, b): (n_rows, b), in
+        row order (``held``: in the held order, row ``perm[j]`` at j). With ``work``
+        (BatchCircuit.scratch) a held or sorted result is a view of a scratch array,
         valid until the next call."""
         if work is None:
             prod = coef * vals[self.src]
@@ -111,12 +133,9 @@ class Union:
             prod = vals.take(self.src, 0, work(self, (len(self.src), vals.shape[1])))
             np.multiply(coef, prod, out=prod)
         out = prod[:self.n_rows]
-        for sl, rows in self.layers:
-            if rows is None:
-                out += prod[sl]
-            else:
-                out[rows] += prod[sl]
-        return out
+        for sl, n in self.layers:
+            out[:n] += prod[sl]
+        return out if held or self.sorted else out[self.pos]
 
 
 class Part:
@@ -129,8 +148,9 @@ class Part:
         coef = bc.coef_block if idx is None else bc.coef_block[:, idx]
         flt = bc.float_block if idx is None else bc.float_block[idx]
         flags = bc.flag_block if idx is None else bc.flag_block[idx]
-        self.lin = [None if sl is None else coef[sl] for sl in bc.lin_slices]
-        self.D, self.S = coef[bc.D_slice], coef[bc.S_slice]
+        self.maps = [coef[sl] for sl in bc.map_slices]   # as BatchCircuit.maps
+        self.ports, (self.F, self.D, self.Dop) = self.maps[:-3], self.maps[-3:]
+        self.S = coef[bc.S_slice]
         ns = bc.n_surf
         self.off0, self.off1, self.opmask = flt[:, :ns], flt[:, ns:2 * ns], flt[:, 2 * ns:]
         self.bits, self.ic_active = flags[:, :ns], flags[:, ns:]
@@ -151,12 +171,23 @@ class BatchCircuit:
         self.n_sig, self.int_sig = c0.n_sig, c0.int_sig
         self.n_int, self.n_surf = len(c0.int_sig), len(c0.off0)
         ns, ni = self.n_surf, self.n_int
-        self.lin_idx = [idx for _, idx, _ in c0.groups]
-        self.lin = [Union(len(lin), B) if lin else None for lin, _, _ in c0.groups]
-        self.D, self.S = Union(self.n_int, B), Union(self.n_surf, B)
+        # each variant's condensed maps (Regime.batch_rows): where they read and write in
+        # the base is the same in every regime (the groups with a law fill it in order)
+        at = {id(g): (L, k) for L, (_, _, gs) in enumerate(c0.groups) for k, g in enumerate(gs)}
+        probe = Regime(c0, np.zeros(self.n_surf, dtype=bool))
+        self.layout = [(known, [(at[id(g)], parts, out) for g, parts, out in calls])
+                       for known, calls in probe.batch_layout()]
+        self.port_counts = [n for n, _ in probe.port_entries]
+        self.n_base, self.x_at = probe.n_base, probe.x_at
+        self.nl_sig, self.nl_at = probe.nl_sig, probe.nl_at
+        self.maps = [Union(r.n_rows, B) for r in probe.batch_rows()]  # ports..., F, D, Dop
+        self.ports, (self.F, self.D, self.Dop) = self.maps[:-3], self.maps[-3:]
+        # the surfaces read [y, aux, rd]; the batch's aux holds only the raw nonlinear
+        # outputs (the rest of a circuit's aux is zero), so their rows are moved onto it
+        self.n_nl = len(self.nl_sig)
+        self.S = Union(self.n_surf, B)
         for v, c in enumerate(circs):
-            self.D.put(v, c.D)
-            self.S.put(v, c.S)
+            self.S.put(v, self._compact(c.S))
         self._pack()
         # offsets and integrator modes as floats, bits and IC flags as bools: one block each
         self.float_block = np.zeros((B, 2 * ns + ni))
@@ -202,15 +233,30 @@ class BatchCircuit:
 
     def _pack(self):
         """Every Union's coefficients as row slices of one (entries, variants) block."""
-        us = [u for u in self.lin if u is not None] + [self.D, self.S]
+        us = self.maps + [self.S]
         self.coef_block = np.concatenate([u.coef for u in us])
         at = 0
         for u in us:
             n = len(u.keys)
             u.coef, u.block_slice, u.packed = self.coef_block[at:at + n], slice(at, at + n), True
             at += n
-        self.lin_slices = [None if u is None else u.block_slice for u in self.lin]
-        self.D_slice, self.S_slice = self.D.block_slice, self.S.block_slice
+        self.map_slices = [u.block_slice for u in self.maps]
+        self.S_slice = self.S.block_slice
+
+    def _compact(self, rows):
+        """Surface Rows over [y, aux (n_sig), rd] as Rows over [y, aux (n_nl), rd]: an
+        entry on the aux of a signal with no raw output reads a zero and is dropped."""
+        n, at = self.n_sig, {int(s): j for j, s in enumerate(self.nl_sig)}
+        entries = []
+        for r, src, c in zip(rows.row.tolist(), rows.src.tolist(), rows.coef.tolist()):
+            if src < n:
+                entries.append((r, src, c))
+            elif src < 2 * n:
+                if src - n in at:
+                    entries.append((r, n + at[src - n], c))
+            else:
+                entries.append((r, src - n + self.n_nl, c))
+        return Rows(rows.n_rows, entries)
 
     def set_bits(self, v, bits):
         """Latch variant v's regime bits (its own Circuit condenses; the batch copies)."""
@@ -218,10 +264,11 @@ class BatchCircuit:
         c.set_bits(bits)
         self.version += 1
         self.bits[v] = c.bits
-        for L, u in enumerate(self.lin):
-            if u is not None:
-                u.put(v, c.lin[L])
-        if not all(u.packed for u in self.lin if u is not None):
+        if [n for n, _ in c.reg.port_entries] != self.port_counts:
+            raise RuntimeError("a regime whose groups read other ports than the batch's")
+        for u, rows in zip(self.maps, c.reg.batch_rows()):
+            u.put(v, rows)
+        if not all(u.packed for u in self.maps):
             self._pack()
         for gb, gv in zip((g for gs in self.groups for g in gs), c.all_groups):
             for a in gb.VARIANT:
@@ -252,57 +299,58 @@ class BatchCircuit:
             self._work_bytes += a.nbytes
         return a
 
+    def _base(self, x, part):
+        """The base values (n_base, rows) at states x (rows, n_int): +1, the states, and
+        each level's raw nonlinear outputs, the laws of the stacked groups applied to
+        their ports (Circuit.base, each variant on its own maps). A scratch array."""
+        base = self.scratch(BASE_TAG, (self.n_base, x.shape[0]))
+        base[0] = 1.0
+        base[self.x_at] = x.T
+        for (known, calls), u, coef in zip(self.layout, self.ports, part.ports):
+            ports = u.apply(base[:known], coef, self.scratch)
+            for (L, k), parts, out in calls:
+                base[out] = part.groups[L][k].law(*[ports[p].T for p in parts]).T
+        return base
+
     def _signals(self, x, part, scratch=False):
-        """Outputs Y and raw nonlinear outputs AUX, signal-major (n_sig, rows), at states
-        x (rows, n_int); the kinds' evaluations see the (rows, n_sig) views. ``scratch``:
-        Y and AUX are scratch arrays (the caller keeps nothing of them)."""
-        b = x.shape[0]
-        # zeros, not empty: a kind may read every signal (a square-root form's dense row
-        # multiplies the later levels' signals, still unset, by zero)
-        if scratch:
-            Y, AUX = self.scratch(Y_TAG, (self.n_sig, b)), self.scratch(AUX_TAG, (self.n_sig, b))
-            Y.fill(0.0)
-            AUX.fill(0.0)
-        else:
-            Y, AUX = np.zeros((self.n_sig, b)), np.zeros((self.n_sig, b))
-        Y[ONE] = 1.0
-        Y[self.int_sig] = x.T
-        y, aux = Y.T, AUX.T
-        for L, u in enumerate(self.lin):
-            if u is not None:
-                Y[self.lin_idx[L]] = u.apply(Y, part.lin[L], self.scratch)
-            for g in part.groups[L]:
-                g.evaluate(y, aux, part, True)
-        return Y, AUX
+        """Base (a scratch array) and outputs Y, signal-major (n_sig, rows), at states x
+        (rows, n_int). ``scratch``: Y is a scratch array too (the caller keeps nothing)."""
+        base = self._base(x, part)
+        return base, self.F.apply(base, part.F, self.scratch if scratch else None)
 
     def signals(self, x, part):
-        """Outputs y and raw nonlinear outputs aux (rows, n_sig) at states x (rows, n_int)."""
-        Y, AUX = self._signals(x, part)
-        return Y.T, AUX.T
+        """Outputs y (rows, n_sig) and raw nonlinear outputs aux (rows, n_nl: those of the
+        signals ``nl_sig``, the only ones a circuit's aux holds) at states x (rows, n_int)."""
+        base, Y = self._signals(x, part)
+        return Y.T, base[self.nl_at].T.copy()
 
     def deriv(self, x, part):
-        """(derivatives, y, aux, raw integrator inputs), as Circuit.deriv, per row."""
-        Y, AUX = self._signals(x, part)
-        RD = self.D.apply(Y, part.D)
-        return RD.T * part.opmask, Y.T, AUX.T, RD.T
+        """(derivatives, y, aux, raw integrator inputs), as Circuit.deriv, per row (aux as
+        in ``signals``)."""
+        base, Y = self._signals(x, part)
+        RD = self.D.apply(base, part.D)
+        return RD.T * part.opmask, Y.T, base[self.nl_at].T.copy(), RD.T
 
     def rates(self, x, part):
-        """The derivatives alone (a stage of a step): the signals in scratch arrays."""
-        Y, _ = self._signals(x, part, scratch=True)
-        return self.D.apply(Y, part.D, self.scratch).T * part.opmask
+        """The derivatives alone (a stage of a step), (rows, n_int), as Circuit.dx: Dop
+        of the base, no signal computed. A view of a scratch array, valid until the
+        next call."""
+        return self.Dop.apply(self._base(x, part), part.Dop, self.scratch).T
 
     def surface_values(self, y, aux, rd, part):
-        n, b = self.n_sig, y.shape[0]
-        ext = self.scratch(EXT_TAG, (2 * n + self.n_int, b))
-        ext[:n], ext[n:2 * n], ext[2 * n:] = y.T, aux.T, rd.T
+        """The surface values (rows, n_surf) from signals, raw nonlinear outputs (as
+        ``signals`` gives them) and raw integrator inputs."""
+        n, m, b = self.n_sig, self.n_sig + self.n_nl, y.shape[0]
+        ext = self.scratch(EXT_TAG, (m + self.n_int, b))
+        ext[:n], ext[n:m], ext[m:] = y.T, aux.T, rd.T
         return self.S.apply(ext, part.S, self.scratch).T + np.where(part.bits, part.off1,
                                                                      part.off0)
 
     def surfaces_at(self, x, part):
         """The surface values at states x (rows, n_int), nothing else kept."""
-        Y, AUX = self._signals(x, part, scratch=True)
-        RD = self.D.apply(Y, part.D, self.scratch)
-        return self.surface_values(Y.T, AUX.T, RD.T, part)
+        base, Y = self._signals(x, part, scratch=True)
+        RD = self.D.apply(base, part.D, self.scratch)
+        return self.surface_values(Y.T, base[self.nl_at].T, RD.T, part)
 
     def margins(self, y, part, check_sqrt):
         """(values, margins, [(element id, FAULT)]) of every domain check, (rows, n_dom);

@@ -31,9 +31,6 @@ non-finite output) or halts at an overload stops there and is reported; the othe
 """
 from __future__ import annotations
 
-import ctypes
-import ctypes.util
-import sys
 import time
 from dataclasses import dataclass
 
@@ -50,28 +47,6 @@ _AM = [np.array(a) for a in dopri.A]
 LOCATE_ITERATIONS = 200   # as the single run's regula falsi
 SEARCH_WAIT = 16          # iterations a step that needs a search may wait for others'
 ACTIVE_FILL = 0.9         # an iteration's Part is gathered anew when fewer rows step
-HEAP_KEEP = 64 << 20       # bytes of freed heap the C allocator keeps (see _keep_heap)
-HEAP_MMAP = 16 << 20       # blocks below this come from the heap, not fresh mappings
-
-
-def _keep_heap():
-    """Ask glibc's allocator to keep freed memory (once per process, Linux only).
-
-    A batch's arrays are a few hundred kB each (variants x signals); by default glibc
-    hands such blocks back to the system as soon as they are freed, and every new
-    temporary is then page-faulted in again, which costs several times the arithmetic
-    on it (5-8x measured on (1000, 64) arrays). Elsewhere this is a no-op."""
-    if getattr(_keep_heap, "done", False) or not sys.platform.startswith("linux"):
-        return
-    _keep_heap.done = True
-    try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c"))
-        mallopt = libc.mallopt
-    except (OSError, AttributeError, TypeError):
-        return
-    M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
-    mallopt(M_TRIM_THRESHOLD, HEAP_KEEP)
-    mallopt(M_MMAP_THRESHOLD, HEAP_MMAP)
 
 
 @dataclass
@@ -264,8 +239,6 @@ class BatchStepper:
     # ----------------------------------------------------------------- loop
     def run(self):
         bc, B = self.bc, self.B
-        if B > 1:
-            _keep_heap()
         h = np.minimum(np.minimum(self.max_step, self.sT), self.T_end)
         if bc.n_int:
             with np.errstate(all="ignore"):
@@ -358,7 +331,8 @@ class BatchStepper:
             self.waiting[A[w]] = True
         q = np.flatnonzero(ok & ~need)
         if len(q):
-            self._quiet(A[q], x[q], T[q], h[q], K[:, q], x1[q], f1[q], y1[q], h_next[q], ym[q])
+            self._quiet(A[q], x[q], T[q], h[q], K[:, q], x1[q], f1[q], y1[q], h_next[q], ym[q],
+                        (P, x, h, K, q))
 
     def _needs_search(self, Pg, g, ym, auxm, rdm, y1, aux1, rd1):
         """Per variant of g, whether its accepted step needs a search: a surface off its
@@ -376,20 +350,21 @@ class BatchStepper:
         amps = self.amps
         if len(amps):
             thr = self.thr[g][:, None]
-            a = np.abs(self.y_prev[np.ix_(g, amps)])
+            a = np.abs(self.y_prev.take(g, 0).take(amps, 1))   # (4x faster than np.ix_)
             b, c = np.abs(ym[:, amps]), np.abs(y1[:, amps])
             om, o1 = b > thr, c > thr
             need |= ((om != self.over[g]) | (o1 != om) | ((b > a) & (b >= c) & om)).any(axis=1)
         return need
 
-    def _quiet(self, g, x, T, h, K, x1, f1, y1, h_next, ym):
-        """An accepted step with nothing to search: peaks, samples, the new state."""
+    def _quiet(self, g, x, T, h, K, x1, f1, y1, h_next, ym, active):
+        """An accepted step with nothing to search: peaks, samples, the new state.
+        ``active``: (Part, x, h, K, rows of g) of the iteration's active set."""
         top = np.abs(ym)
         np.maximum(top, np.abs(y1), out=top)
         np.maximum(top, self.peaks[g], out=top)
         self.peaks[g] = top
         T1 = T + h
-        self._samples(g, x, T, h, K, T1, y1)
+        self._samples(g, x, T, h, K, T1, y1, active)
         self.T[g], self.x[g], self.f0[g] = T1, x1, f1
         self.y_prev[g], self.y_last[g] = y1, y1
         self.h[g] = h_next
@@ -687,7 +662,12 @@ class BatchStepper:
         extra = (self.n_tot[g] > ng) & (k == ng) & (self.T_end[g] <= lim)
         return k + extra
 
-    def _samples(self, g, x, T, h, K, T1, y1):
+    def _samples(self, g, x, T, h, K, T1, y1, active=None):
+        """The samples inside the steps of the variants g (from T to T1) and at their
+        ends, into the peaks (and the traces). With ``active`` (as for _quiet) each
+        step's first inner sample is computed over the whole active set, whose Part is
+        at hand (rows without one at theta 1, ignored): most steps hold a sample, and
+        gathering a Part for them costs about half an evaluation."""
         lim = T1 * (1 + 1e-14) + 1e-300
         k1 = self._sample_count(g, lim)
         k0 = self.k_next[g]
@@ -703,11 +683,24 @@ class BatchStepper:
         inner = np.flatnonzero(~at_end)
         if len(inner):
             rr = rows[inner]
-            Yi = self._sig_at(self.bc.part(g[rr]), x[rr], h[rr], K[:, rr],
-                              (Ts[inner] - T[rr]) / h[rr])
+            theta = (Ts[inner] - T[rr]) / h[rr]
             # a sample at the step's end is y1, already in the peaks; the inner ones by
             # their rank in the step, so each variant appears once per update
             rank = (np.arange(len(rows)) - start[rows])[inner]
+            if active is None:
+                Yi = self._sig_at(self.bc.part(g[rr]), x[rr], h[rr], K[:, rr], theta)
+            else:
+                P, xa, ha, Ka, q = active
+                Yi = np.empty((len(rr), self.bc.n_sig))
+                first = rank == 0
+                th_a = np.ones(len(ha))
+                th_a[q[rr[first]]] = theta[first]
+                Yi[first] = self._sig_at(P, xa, ha, Ka, th_a)[q[rr[first]]]
+                more = ~first
+                if more.any():
+                    rm = rr[more]
+                    Yi[more] = self._sig_at(self.bc.part(g[rm]), x[rm], h[rm], K[:, rm],
+                                            theta[more])
             aY = np.abs(Yi)
             for j in range(int(rank.max()) + 1):
                 at = rank == j

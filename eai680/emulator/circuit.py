@@ -13,10 +13,10 @@ the derivative is one more product of b, which is all a Dormand-Prince stage nee
 connections, not with the square of the signal count. Regimes recur (a surface flipping
 back and forth), so each is condensed once and kept (REGIME_CACHE).
 
-A sweep's batch (batch.py) evaluates level by level instead, with coefficients stacked
-per variant: per level the condensed rows of its linear elements (``Circuit.lin``,
-``condense``) applied to the signals, then each group's ``evaluate``. The switching
-surfaces (S) are rows over [y, aux, rd].
+A sweep's batch (batch.py) evaluates the same condensed maps, each variant's stacked
+(``Regime.batch_rows``). The per-level rows of the linear elements (``Circuit.lin``,
+``condense``) are the level-by-level form the condensed one is tested against. The
+switching surfaces (S) are rows over [y, aux, rd].
 
 Arrays use the last axis for signals, so a leading batch axis is possible for the state.
 """
@@ -222,8 +222,8 @@ class Regime:
     ``nl_sig`` are the signals of the raw nonlinear outputs (base positions ``nl_at``),
     ``x_at`` the positions of the states. A clip bit that holds a nonlinear output makes
     it a constant for its readers; its raw value still fills its base position (aux).
-    ``level_rows`` are the per-level condensed Rows of the level-by-level evaluation (a
-    sweep's batch), made on demand.
+    ``level_rows`` are the per-level condensed Rows of the level-by-level evaluation,
+    made on demand.
     """
 
     def __init__(self, circ, bits):
@@ -235,7 +235,7 @@ class Regime:
         for i, s in enumerate(circ.int_sig.tolist()):
             sub[s] = {1 + i: 1.0}
         nb = 1 + len(circ.int_sig)
-        self.steps, nl_sig = [], []
+        self.steps, nl_sig, self.port_entries = [], [], []
         for lin, _, groups in circ.groups:
             for el in lin:
                 sub[el.sig] = _over(el.row(bits), sub)
@@ -260,8 +260,11 @@ class Regime:
                 nb += n
             if calls:
                 known = calls[0][4].start
-                self.steps.append((linear_map(len(ports), known, _entries(ports)), known, calls))
+                entries = _entries(ports)
+                self.port_entries.append((len(ports), entries))
+                self.steps.append((linear_map(len(ports), known, entries), known, calls))
         self.n_base = nb
+        self.F_rows = circ.n_sig
         self.scratch = np.empty(nb)     # the base of a single state (see Circuit.base)
         self.scratch[0] = 1.0
         # the single-state evaluation's plan over views of scratch: per level, the
@@ -274,12 +277,28 @@ class Regime:
         self.x_at, self.nl_at = slice(1, 1 + len(circ.int_sig)), slice(1 + len(circ.int_sig), nb)
         self.nl_sig = np.array(nl_sig, dtype=int)
         self.off = np.where(bits, circ.off1, circ.off0)   # the surfaces' offsets
-        self.F = sparse_map(circ.n_sig, _entries([sub[s] for s in range(circ.n_sig)]))
+        self.f_entries = _entries([sub[s] for s in range(circ.n_sig)])
+        self.F = sparse_map(circ.n_sig, self.f_entries)
         d = [_over(el.d_row(), sub) for el in circ.m.integrators]
-        self.D = linear_map(len(d), nb, _entries(d))
-        self.Dop = linear_map(len(d), nb, _entries(
-            [row if on else {} for row, on in zip(d, self.opmask)]))
+        self.d_entries = _entries(d)
+        self.D = linear_map(len(d), nb, self.d_entries)
+        self.dop_entries = _entries([row if on else {} for row, on in zip(d, self.opmask)])
+        self.Dop = linear_map(len(d), nb, self.dop_entries)
         self.dop = _product(self.Dop)
+
+    def batch_rows(self):
+        """Its maps as Rows, for a sweep's batch to stack per variant: per step the port
+        rows, then F, D and Dop."""
+        n_int = len(self.opmask)
+        return [Rows(n, e) for n, e in self.port_entries] + [
+            Rows(self.F_rows, self.f_entries), Rows(n_int, self.d_entries),
+            Rows(n_int, self.dop_entries)]
+
+    def batch_layout(self):
+        """Where the evaluation reads and writes the base: per step (how many base values
+        its ports read, [(the law's group, its port slices, its output slice)])."""
+        return [(known, [(law.__self__, parts, out) for law, parts, _, _, out in calls])
+                for _, known, calls in self.steps]
 
     def level_rows(self, circ):
         """Per level, its linear elements' condensed Rows (None for a level without)."""

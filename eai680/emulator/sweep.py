@@ -11,8 +11,10 @@ batch (batchstep.py). The result holds arrays with one row per variant.
 """
 from __future__ import annotations
 
+import gc
 import itertools
 import math
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -193,6 +195,34 @@ def _compile_all(compile_one, grid, names, words):
     return models, errors
 
 
+@contextmanager
+def _collector_held():
+    """Python's cyclic garbage collector held off while the variants compile, then told
+    that everything alive is there to stay (gc.freeze) while the batch runs; as it was
+    afterwards. A thousand compiled variants are millions of objects, and each full
+    collection walks all of them: measured 0.6 s of the collector in a 6.8 s sweep of
+    1000 variants (7 full collections), 0.2 s of 6.1 s held so. Left alone when the
+    caller has disabled the collector or frozen objects itself. Yields the call that
+    ends the compile phase."""
+    if not gc.isenabled() or gc.get_freeze_count():
+        yield lambda: None
+        return
+    frozen = []
+
+    def compiled():
+        gc.freeze()
+        frozen.append(True)
+        gc.enable()
+
+    gc.disable()
+    try:
+        yield compiled
+    finally:
+        if frozen:
+            gc.unfreeze()
+        gc.enable()
+
+
 def sweep(patch, compile_one, vary, words, traces=False, progress=None) -> Sweep:
     """Run every variant of the cartesian product of ``vary`` as one batch per structure.
 
@@ -210,9 +240,22 @@ def sweep(patch, compile_one, vary, words, traces=False, progress=None) -> Sweep
             raise UsageError(f"{flag} {n}: not a parameter, pot or machine setting of "
                              f"{patch.path}")
     grid = list(itertools.product(*[v for _, v in axes]))
-    models, errors = _compile_all(compile_one, grid, names, words)
-    runs = [None] * len(grid)
-    ok = [v for v, m in enumerate(models) if m is not None]
+    with _collector_held() as compiled:
+        models, errors = _compile_all(compile_one, grid, names, words)
+        runs = [None] * len(grid)
+        ok = [v for v, m in enumerate(models) if m is not None]
+        batches = build([models[v] for v in ok])
+        compiled()
+        _run_batches(batches, ok, runs, traces, progress)
+    first = next((m for m in models if m is not None), None)
+    amps = [first.signals[s] for s in first.amplifiers] if first is not None else []
+    labels = [n for n, _, _ in first.label_columns()] if first is not None else []
+    return Sweep(patch, names, np.array(grid, dtype=float).reshape(len(grid), len(names)),
+                 runs, errors, amps, labels)
+
+
+def _run_batches(batches, ok, runs, traces, progress):
+    """Run each batch, its variants' results into ``runs`` (at the indices ``ok``)."""
     done = [0]
 
     def report(frac, n_done, n, secs, offset, share):
@@ -220,15 +263,10 @@ def sweep(patch, compile_one, vary, words, traces=False, progress=None) -> Sweep
             progress((offset + frac * share) / max(len(ok), 1), done[0] + n_done, len(ok), secs)
 
     offset = 0
-    for vs, bc in build([models[v] for v in ok]):
+    for vs, bc in batches:
         share = len(vs)
         cb = (lambda f, d, n, s, o=offset, sh=share: report(f, d, n, s, o, sh))
         for v, run in zip(vs, BatchStepper(bc, traces, cb).run()):
             runs[ok[v]] = run
         offset += share
         done[0] += share
-    first = next((m for m in models if m is not None), None)
-    amps = [first.signals[s] for s in first.amplifiers] if first is not None else []
-    labels = [n for n, _, _ in first.label_columns()] if first is not None else []
-    return Sweep(patch, names, np.array(grid, dtype=float).reshape(len(grid), len(names)),
-                 runs, errors, amps, labels)
