@@ -96,7 +96,7 @@ SQRT_TOL_MU = 1e-4   # the chains' rounding sensitivity: P_L sits within ~1e-9 M
                      # moved by 1e-11 of itself moves the first chain 2.7e-5 MU (P_L 4e-8 MU),
                      # and gamma2 peaks at a sign switch of P_L, whose instant moves with it
 EXTRA_EVENTS = 20    # located crossings of P_L's sign a parted step sequence adds, most
-                     # flipped back at once: measured 3 and 10 (the level-by-level batch),
+                     # flipped back at once: measured 4 and 10 (the level-by-level batch),
                      # 5 and 16 (the condensed one); the dips taken for events added 234 and 505
 
 
