@@ -51,6 +51,7 @@ def assert_same_as_single_runs(sw, patch, case=None, until=None):
         assert [(o.element) for o in batch.overloads] == [o.element for o in single.overloads]
         for ob, os_ in zip(batch.overloads, single.overloads):
             assert abs(ob.first_T - os_.first_T) < 1e-6
+            assert abs(ob.time_over - os_.time_over) < 1e-6
         assert [(e[1], e[2], e[3]) for e in batch.events] == \
             [(e[1], e[2], e[3]) for e in single.events]
         assert_allclose([e[0] for e in batch.events], [e[0] for e in single.events],
@@ -145,6 +146,42 @@ def test_a_faulting_variant_does_not_stop_the_others(write_patch):
     assert_allclose(sw.runs[1].Y, single.result.Y, rtol=0, atol=TOL_MU)
     assert np.isnan(sw.final("x")[2]) and abs(sw.final("x")[1] - 0.6) < 1e-9
     assert abs(sw.final("r")[1] + np.sqrt(0.1)) < TOL_MU
+
+
+RAMP_TO_K = """\
+[machine]
+until = 2
+sample = 0.01
+[parameters]
+k = 1
+[elements]
+P001 pot in=-1 k=k/2
+A001 int in=P001 label=[x/1]
+"""  # x reaches k at the end
+
+
+def test_the_overload_rule_is_the_single_runs(write_patch):
+    """An excursion counts only once its peak passes overload * (1 + overload_tol), in a
+    sweep as in a single run (one rule: solver.Lamps). A ramp ending 1e-9 past full scale
+    is no overload (the batch called it one, with halt = 1 it even stopped there), 1e-3
+    past is one, and with overload_tol = 0 both are; first T, time over and the halt as
+    the single run's."""
+    path = write_patch(RAMP_TO_K)
+    sw = eai680.sweep(path, vary={"k": [1 + 1e-9, 1 + 1e-3], "overload_tol": [1e-6, 0],
+                                  "halt": [0, 1]})
+    assert list(sw.status) == ["ok", "ok", "overload", "halted",
+                               "overload", "halted", "overload", "halted"]
+    for v in range(len(sw)):
+        single = eai680.run(path, set=dict(zip(sw.names, sw.values[v])))
+        batch = sw.runs[v]
+        assert [o.element for o in batch.overloads] == [o.element for o in single.overloads]
+        for ob, os_ in zip(batch.overloads, single.overloads):
+            assert abs(ob.first_T - os_.first_T) < 1e-9
+            assert abs(ob.time_over - os_.time_over) < 1e-9
+        assert (batch.halted is None) == (single.halted is None)
+        if single.halted:
+            assert batch.halted[0] == single.halted[0]
+            assert abs(batch.halted[1] - single.halted[1]) < 1e-9
 
 
 def test_halt_stops_one_variant(write_patch):

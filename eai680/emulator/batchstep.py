@@ -41,7 +41,7 @@ from . import dopri
 from .dopri import GROW_MAX, ORDER_EXP, SAFETY, SHRINK_MIN
 from .sliding import pushes_back_rows
 from .solver import (DIP_MIN_THETA, DIP_XTOL, EVENT_XTOL, GOLDEN, MAX_EVENT_CASCADE,
-                     MAX_STEP_SAMPLES, PEAK_ITERATIONS, Overload, RunResult)
+                     MAX_STEP_SAMPLES, PEAK_ITERATIONS, Lamps, Overload, RunResult)
 
 _AM = [np.array(a) for a in dopri.A]
 LOCATE_ITERATIONS = 200   # as the single run's regula falsi
@@ -138,6 +138,7 @@ class BatchStepper:
         self.max_step = col(lambda m, mc: mc["max_step"] if mc["max_step"] > 0
                             else MAX_STEP_SAMPLES * m.sample_T)
         self.thr = col(lambda m, mc: mc["overload"])
+        tol = col(lambda m, mc: mc["overload_tol"])
         self.max_steps = col(lambda m, mc: mc["max_steps"])
         self.halt = col(lambda m, mc: mc["halt"]) > 0
         self.check_sqrt = col(lambda m, mc: mc["sqrt_negative"]) == 0
@@ -162,10 +163,8 @@ class BatchStepper:
             self.Ybuf = np.full((int(self.n_tot.sum()), bc.n_sig), np.nan)
             self.Ybuf[self.off] = y0
         self.peaks = np.abs(y0)
-        self.over = np.abs(y0[:, self.amps]) > self.thr[:, None]
-        self.first_T = np.where(self.over, 0.0, np.nan)
-        self.time_over = np.zeros((B, n_amp))
-        self.over_since = np.where(self.over, 0.0, np.nan)
+        # the single run's overload rule, a row per variant (solver.Lamps)
+        self.lamps = Lamps(self.thr[:, None], tol[:, None], np.abs(y0[:, self.amps]))
         self.events = [[] for _ in range(B)]
         self.halted = [None] * B
         self.fault = [None] * B
@@ -185,8 +184,9 @@ class BatchStepper:
                 self._fail(v, 0.0, self.names[int(np.argmax(~np.isfinite(y0[v])))],
                            "output is not a finite number")
         self._domain_at(np.arange(B), np.zeros(B), y0)
-        for v in np.flatnonzero(self.halt & self.over.any(axis=1) & ~self.done):
-            self.halted[v] = (self.names[self.amps[int(np.argmax(self.over[v]))]], 0.0)
+        counting = self.lamps.counting()
+        for v in np.flatnonzero(self.halt & counting.any(axis=1) & ~self.done):
+            self.halted[v] = (self.names[self.amps[int(np.argmax(counting[v]))]], 0.0)
             self.done[v] = True
             self.T_stop[v] = 0.0
 
@@ -353,7 +353,10 @@ class BatchStepper:
             a = np.abs(self.y_prev.take(g, 0).take(amps, 1))   # (4x faster than np.ix_)
             b, c = np.abs(ym[:, amps]), np.abs(y1[:, amps])
             om, o1 = b > thr, c > thr
-            need |= ((om != self.over[g]) | (o1 != om) | ((b > a) & (b >= c) & om)).any(axis=1)
+            over = self.lamps.over[g]
+            need |= ((om != over) | (o1 != om) | ((b > a) & (b >= c) & om)).any(axis=1)
+            # an open excursion of a variant that halts may begin to count in this step
+            need |= self.halt[g] & over.any(axis=1)
         return need
 
     def _quiet(self, g, x, T, h, K, x1, f1, y1, h_next, ym, active):
@@ -361,6 +364,10 @@ class BatchStepper:
         ``active``: (Part, x, h, K, rows of g) of the iteration's active set."""
         top = np.abs(ym)
         np.maximum(top, np.abs(y1), out=top)
+        L = self.lamps
+        over = L.over[g]
+        if over.any():      # open excursions go on: their peak is the step's larger end
+            L.peak[g] = np.where(over, np.maximum(L.peak[g], top[:, self.amps]), L.peak[g])
         np.maximum(top, self.peaks[g], out=top)
         self.peaks[g] = top
         T1 = T + h
@@ -399,8 +406,8 @@ class BatchStepper:
             ym[c] = self._sig_at(Pc, x[c], h[c], K[:, c], tm[c])
             self.nfev[g[c]] += 2
         faulted = self._check_domain(Pg, g, x, T, h, K, tm, th, ym, y1)
-        self._refine_peaks(g, x, h, K, th, ym, y1)
-        halt_th = self._overloads(g, x, T, h, K, (tm, th), (ym, y1))
+        mid_peak = self._refine_peaks(g, x, h, K, th, ym, y1)
+        halt_th = self._overloads(g, x, T, h, K, (tm, th), (ym, y1), mid_peak)
         stop = faulted | np.isfinite(halt_th)
         for j in np.flatnonzero(np.isfinite(halt_th) & ~faulted):
             v, tc = g[j], halt_th[j]
@@ -563,10 +570,12 @@ class BatchStepper:
         return faulted
 
     # ------------------------------------------------------------- overloads
-    def _overloads(self, g, x, T, h, K, thetas, ys):
+    def _overloads(self, g, x, T, h, K, thetas, ys, mid_peak):
         """Threshold crossings over the sub-intervals; the halt theta per variant (nan:
-        none). solver._Stepper._overloads, vectorised over (variant, amplifier) pairs."""
-        amps = self.amps
+        none). solver._Stepper._overloads, vectorised over (variant, amplifier) pairs,
+        with its rule of what counts (Lamps): a variant that halts stops where its first
+        counting excursion began (at the step's start if that was in an earlier step)."""
+        amps, L = self.amps, self.lamps
         out = np.full(len(g), np.nan)
         if not len(amps):
             for y in ys:
@@ -574,15 +583,17 @@ class BatchStepper:
             return out
         live = ~self.done[g]
         prev = np.zeros(len(g))
+        starts = np.zeros((len(g), len(amps)))     # theta where an excursion began here
         who = {}
-        for th, y in zip(thetas, ys):
-            thr = self.thr[g]
-            now = np.abs(y[:, amps]) > thr[:, None]
-            p, a = np.nonzero((now != self.over[g]) & live[:, None])
+        thr = self.thr[g]
+        for n, (th, y) in enumerate(zip(thetas, ys)):
+            ay = np.abs(y[:, amps])
+            now = ay > thr[:, None]
+            p, a = np.nonzero((now != L.over[g]) & live[:, None])
             if len(p):
                 sj = amps[a]
                 lo, hi = prev[p], th[p]
-                old = self.over[g[p], a]
+                old = L.over[g[p], a]
                 Pp = self.bc.part(g[p])
 
                 def fun(u, p=p, sj=sj, lo=lo, hi=hi, Pp=Pp):
@@ -594,15 +605,19 @@ class BatchStepper:
                 for k in range(len(p)):
                     v, j = g[p[k]], a[k]
                     if now[p[k], j]:
-                        self.over_since[v, j] = Tc[k]
-                        if np.isnan(self.first_T[v, j]):
-                            self.first_T[v, j] = Tc[k]
-                        if self.halt[v] and not (out[p[k]] <= tc[k]):
-                            out[p[k]] = tc[k]
-                            who[v] = self.names[sj[k]]
+                        L.over[v, j], L.since[v, j], L.peak[v, j] = True, Tc[k], thr[p[k]]
+                        starts[p[k], j] = tc[k]
                     else:
-                        self.time_over[v, j] += Tc[k] - self.over_since[v, j]
-                        self.over_since[v, j] = np.nan
+                        L.close((v, j), Tc[k])
+            rows = g[live]
+            if len(rows):
+                step = mid_peak[live] if n == 0 else ay[live]
+                L.peak[rows] = np.where(L.over[rows], np.maximum(L.peak[rows], step), L.peak[rows])
+            for r in np.flatnonzero(live & self.halt[g]):
+                hit = np.flatnonzero(L.counting()[g[r]])
+                if len(hit):
+                    k = hit[int(np.argmin(starts[r, hit]))]
+                    out[r], who[g[r]] = starts[r, k], self.names[amps[k]]
             stopping = np.isfinite(out) & live
             for j in np.flatnonzero(stopping):
                 v = g[j]
@@ -611,22 +626,22 @@ class BatchStepper:
                 self.peaks[v] = np.maximum(self.peaks[v], np.abs(yh))
                 self.halted[v] = (who[v], float(T[j] + out[j] * h[j]))
             go = live & ~stopping
-            self.over[g[go]] = now[go]
             self.peaks[g[go]] = np.maximum(self.peaks[g[go]], np.abs(y[go]))
             live = go
             prev = th
         return out
 
     def _refine_peaks(self, g, x, h, K, th, ym, y1):
-        """Golden-section search for the maximum of an overloaded amplifier that peaks
-        inside the step, over every such (variant, amplifier) pair at once."""
+        """|y| of the amplifiers at the middle, with the maximum of an overloaded amplifier
+        that peaks inside the step found by golden section, over every such (variant,
+        amplifier) pair at once (solver._Stepper._step_peaks)."""
         amps = self.amps
         if not len(amps):
-            return
+            return np.zeros((len(g), 0))
         a, b, c = (np.abs(self.y_prev[g][:, amps]), np.abs(ym[:, amps]), np.abs(y1[:, amps]))
         p, j = np.nonzero((b > a) & (b >= c) & (b > self.thr[g][:, None]) & ~self.done[g][:, None])
         if not len(p):
-            return
+            return b
         sj = amps[j]
         Pp = self.bc.part(g[p])
 
@@ -650,6 +665,8 @@ class BatchStepper:
             u, v = nu, nv
         best = np.maximum(fu, fv)
         np.maximum.at(self.peaks, (g[p], sj), best)
+        b[p, j] = np.maximum(b[p, j], best)
+        return b
 
     # --------------------------------------------------------------- samples
     def _sample_count(self, g, lim):
@@ -718,16 +735,17 @@ class BatchStepper:
     def _result(self, v):
         model, ts = self.bc.models[v], self.ts[v]
         T_now = self.T[v]
-        for j in range(len(self.amps)):
-            if self.over[v, j] and not np.isnan(self.over_since[v, j]):
-                self.time_over[v, j] += T_now - self.over_since[v, j]
+        L = self.lamps
+        for j in np.flatnonzero(L.over[v]):
+            forced = self.halted[v] is not None and self.names[self.amps[j]] == self.halted[v][0]
+            L.close((v, j), T_now, force=forced)
         overloads = []
-        for j in np.flatnonzero(~np.isnan(self.first_T[v])):
+        for j in np.flatnonzero(~np.isnan(L.first_T[v])):
             el = model.elements[self.names[self.amps[j]]]
             overloads.append(Overload(el.id, el.label.text if el.label else "",
-                                      float(self.first_T[v, j]), float(self.first_T[v, j] / ts),
+                                      float(L.first_T[v, j]), float(L.first_T[v, j] / ts),
                                       float(self.peaks[v, self.amps[j]]),
-                                      float(self.time_over[v, j] / ts)))
+                                      float(L.time_over[v, j] / ts)))
         overloads.sort(key=lambda o: o.first_T)
         stats = {"steps": int(self.steps[v]), "rejected": int(self.rejected[v]),
                  "events": int(self.n_events[v]), "dips": int(self.dips[v]),

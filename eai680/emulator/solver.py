@@ -380,20 +380,24 @@ def _golden_max(f, lo, hi):
     return max(fu, fv)
 
 
-class _Lamps:
+class Lamps:
     """Overload bookkeeping per amplifier: open excursions above the threshold, and the
-    ones that count (peak above threshold * (1 + tol))."""
+    ones that count (peak above threshold * (1 + tol)): the one rule of what an overload
+    is, for a single run and for a sweep's batch (there every array carries a leading
+    variant axis, thr and tol one value per variant as a column, and j in ``close`` is a
+    (variant, amplifier) pair)."""
 
     def __init__(self, thr, tol, a0):
-        self.thr, self.thr_c = thr, thr * (1.0 + tol)
+        self.thr = thr
+        self.thr_c = np.broadcast_to(thr * (1.0 + tol), np.shape(a0))   # (one per lamp)
         self.over = a0 > thr
         self.since = np.where(self.over, 0.0, np.nan)
         self.peak = np.where(self.over, a0, 0.0)
-        self.first_T = np.full(len(a0), np.nan)
-        self.time_over = np.zeros(len(a0))
+        self.first_T = np.full(np.shape(a0), np.nan)
+        self.time_over = np.zeros(np.shape(a0))
 
     def close(self, j, Tc, force=False):
-        if force or self.peak[j] > self.thr_c:
+        if force or self.peak[j] > self.thr_c[j]:
             self.time_over[j] += Tc - self.since[j]
             if np.isnan(self.first_T[j]):
                 self.first_T[j] = self.since[j]
@@ -439,7 +443,7 @@ class _Stepper:
         self.sink = sink
         self.samples = _Samples(model.sample_T, T_end, model.n_sig, sink, chunk_rows)
         self.peaks = np.abs(y0)
-        self.lamps = _Lamps(m["overload"], m["overload_tol"], np.abs(y0[self.amps]))
+        self.lamps = Lamps(m["overload"], m["overload_tol"], np.abs(y0[self.amps]))
         self.events, self.chatter, self.notes = [], [], []
         self.flip_times = {}
         self.halted = None
