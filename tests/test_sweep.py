@@ -184,6 +184,22 @@ def test_the_overload_rule_is_the_single_runs(write_patch):
             assert abs(batch.halted[1] - single.halted[1]) < 1e-9
 
 
+def test_a_variant_that_runs_away_faults_as_its_single_run(write_patch):
+    """x' = 10 k x: with k = 1 the output passes 1e100 MU at T = 23.3 s, and the single
+    run stops with a fault naming A001; the sweep let that variant run on to 1e173 MU and
+    reported it as a mere overload. Now its row has the single run's fault, word for
+    word, and the k = 0.5 variant (1e100 only at T = 46 s) runs to the end."""
+    path = write_patch("[machine]\nuntil = 40\nsample = 0.1\noverload = 1000\n"
+                       "[parameters]\nk = 1\n[elements]\nA001 int in=P001:10 ic=P002\n"
+                       "P001 pot in=A002 k=k\nP002 pot in=+1 k=0.1\nA002 sum in=A001\n")
+    sw = eai680.sweep(path, vary={"k": [1.0, 0.5]})
+    assert list(sw.status) == ["fault", "overload"]
+    with pytest.raises(eai680.RunFault) as single:
+        eai680.run(path)
+    assert sw.message(0) == str(single.value)
+    assert "ran away past 1e+100 MU" in sw.message(0) and sw.message(1) == ""
+
+
 def test_halt_stops_one_variant(write_patch):
     """halt = 1 drops one variant to HOLD at its first overload; the other runs on."""
     path = write_patch("[machine]\nuntil = 1.5\nsample = 0.01\n[elements]\n"

@@ -41,7 +41,8 @@ from . import dopri
 from .dopri import GROW_MAX, ORDER_EXP, SAFETY, SHRINK_MIN
 from .sliding import pushes_back_rows
 from .solver import (DIP_MIN_THETA, DIP_XTOL, EVENT_XTOL, GOLDEN, MAX_EVENT_CASCADE,
-                     MAX_STEP_SAMPLES, PEAK_ITERATIONS, Lamps, Overload, RunResult)
+                     MAX_STEP_SAMPLES, PEAK_ITERATIONS, RUNAWAY_MU, Lamps, Overload, RunResult,
+                     evaluation_order, ran_away)
 
 _AM = [np.array(a) for a in dopri.A]
 LOCATE_ITERATIONS = 200   # as the single run's regula falsi
@@ -145,6 +146,7 @@ class BatchStepper:
         self.ts = col(lambda m, mc: m.time_scale)
         self.amps = models[0].amplifiers
         self.names = models[0].signals
+        self.order = evaluation_order(models[0])    # (the structure every variant shares)
         n_amp = len(self.amps)
         # samples: k * sample_T for k < n_grid, then T_end when it is off the grid
         self.n_grid = np.floor(self.T_end / self.sT + 1e-9).astype(int) + 1
@@ -304,10 +306,13 @@ class BatchStepper:
             self.h[rb] = h[bad] * fac
             for j in np.flatnonzero(self.h[rb] < 1e-14 * np.maximum(1.0, T[bad])):
                 v, row = rb[j], np.flatnonzero(bad)[j]
-                nonfin = ~np.isfinite(y1[row])
-                who = self.names[int(np.argmax(nonfin))] if nonfin.any() else "solver"
-                self._fail(v, float(T[row]), who, "step size underflow: the circuit cannot be "
-                           "integrated here")
+                # as a single run: an output that ran away is the reason, if one did
+                for y in (y1[row:row + 1], self.y_prev[v:v + 1]):
+                    if self._ran_away(np.array([v]), T[row:row + 1], y, np.ones(1, bool)).any():
+                        break
+                else:
+                    self._fail(v, float(T[row]), "solver", "step size underflow: the circuit "
+                               "cannot be integrated here")
         if ok.any():
             self._accepted(P, A, ok, x, T, h, K, x1, f1, y1, aux1, rd1, err)
 
@@ -347,6 +352,7 @@ class BatchStepper:
                 need |= np.where(bits, sv < 0, sv > 0).any(axis=1)
         for y in (ym, y1):
             need |= self._violation(y, g, Pg) >= 0
+            need |= ~(np.abs(y).max(axis=1, initial=0.0) <= RUNAWAY_MU)   # (NaN too)
         amps = self.amps
         if len(amps):
             thr = self.thr[g][:, None]
@@ -543,11 +549,22 @@ class BatchStepper:
                        "switching chatters: the surfaces keep flipping at one instant")
 
     # --------------------------------------------------------------- domains
+    def _ran_away(self, g, T_at, y, rows):
+        """Fault the variants g (where ``rows``) whose outputs y ran away or are not
+        finite, as a single run does (solver.ran_away); the rows faulted."""
+        hit = rows & ~(np.abs(y).max(axis=1, initial=0.0) <= RUNAWAY_MU)
+        for r in np.flatnonzero(hit):
+            v = g[r]
+            sig, what = ran_away(y[r], self.order, self.amps, self.lamps, self.ts[v], v)
+            self._fail(v, float(T_at[r]), self.names[sig], what)
+        return hit
+
     def _check_domain(self, Pg, g, x, T, h, K, tm, th, ym, y1):
         """Locate the first instant a domain check fails in each variant's step; fault it."""
         faulted = np.zeros(len(g), dtype=bool)
         prev = np.zeros(len(g))
         for pt, y in ((tm, ym), (th, y1)):
+            faulted |= self._ran_away(g, T + pt * h, y, ~faulted)
             viol = self._violation(y, g, Pg)
             j = np.flatnonzero((viol >= 0) & ~faulted)
             if len(j):

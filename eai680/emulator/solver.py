@@ -380,6 +380,39 @@ def _golden_max(f, lo, hi):
     return max(fu, fv)
 
 
+def evaluation_order(model):
+    """Signals in the order the circuit computes them (the first bad one is the cause)."""
+    order = [el.sig for el in model.integrators]
+    for lin, nl in model.levels:
+        order += [el.sig for el in lin]
+        order += [el.sig for els in nl.values() for el in els]
+    seen = set(order)
+    return np.array(order + [s for s in range(1, model.n_sig) if s not in seen], dtype=int)
+
+
+def ran_away(y, order, amps, lamps, ts, v=None):
+    """(signal, what to say) of the first output, in evaluation order ``order``, that is
+    not finite or has run away past RUNAWAY_MU; None when none has. The message says
+    since when the amplifier has been overloaded (``lamps``; ``v``: a sweep's variant)."""
+    a = np.abs(y)
+    if np.max(a, initial=0.0) <= RUNAWAY_MU:
+        return None
+    bad = ~(a[order] <= RUNAWAY_MU)
+    sig = int(order[int(np.argmax(bad))])
+    if np.isfinite(y[sig]):
+        what = (f"output ran away past {RUNAWAY_MU:g} MU ({y[sig]:.3g} MU): the circuit "
+                "is unstable")
+    else:
+        what = "output is not a finite number (the arithmetic overflowed)"
+    where = np.flatnonzero(amps == sig)
+    if len(where):
+        j = where[0] if v is None else (v, where[0])
+        T0 = lamps.first_T[j] if not np.isnan(lamps.first_T[j]) else lamps.since[j]
+        if not np.isnan(T0):
+            what += f"; it has been overloaded since T={T0:.6g} s (t={T0 / ts:.6g} s)"
+    return sig, what
+
+
 class Lamps:
     """Overload bookkeeping per amplifier: open excursions above the threshold, and the
     ones that count (peak above threshold * (1 + tol)): the one rule of what an overload
@@ -431,7 +464,7 @@ class _Stepper:
         self.ts = model.time_scale
         self.amps = model.amplifiers
         self.names = model.signals
-        self.order = self._evaluation_order()
+        self.order = evaluation_order(model)
         self.x = model.x0.astype(float).copy()
         self.T = 0.0
         self.bits = circ.consistent_bits(self.x)
@@ -478,46 +511,15 @@ class _Stepper:
         out[...] = y
         return out
 
-    def _evaluation_order(self):
-        """Signals in the order the circuit computes them (the first bad one is the cause)."""
-        order = [el.sig for el in self.model.integrators]
-        for lin, nl in self.model.levels:
-            order += [el.sig for el in lin]
-            order += [el.sig for els in nl.values() for el in els]
-        seen = set(order)
-        return np.array(order + [s for s in range(1, self.model.n_sig) if s not in seen],
-                        dtype=int)
-
     def fault(self, who, Tn, message):
         return RunFault(who, Tn, Tn / self.ts, message)
 
     # ------------------------------------------------------------- faults
-    def _since(self, sig):
-        """' (overloaded since T=...)' for an amplifier that overloaded, else ''."""
-        where = np.flatnonzero(self.amps == sig)
-        if not len(where):
-            return ""
-        j = where[0]
-        T0 = self.lamps.first_T[j]
-        if np.isnan(T0):
-            T0 = self.lamps.since[j]
-        if np.isnan(T0):
-            return ""
-        return f"; it has been overloaded since T={T0:.6g} s (t={T0 / self.ts:.6g} s)"
-
     def _runaway(self, Tn, y):
         """Raise if an output is not finite or has run away past RUNAWAY_MU."""
-        a = np.abs(y)
-        if np.max(a, initial=0.0) <= RUNAWAY_MU:
-            return
-        bad = ~(a[self.order] <= RUNAWAY_MU)
-        sig = int(self.order[int(np.argmax(bad))])
-        if np.isfinite(y[sig]):
-            what = (f"output ran away past {RUNAWAY_MU:g} MU ({y[sig]:.3g} MU): the circuit "
-                    "is unstable")
-        else:
-            what = "output is not a finite number (the arithmetic overflowed)"
-        raise self.fault(self.names[sig], Tn, what + self._since(sig))
+        bad = ran_away(y, self.order, self.amps, self.lamps, self.ts)
+        if bad is not None:
+            raise self.fault(self.names[bad[0]], Tn, bad[1])
 
     def _fault(self, Tn, y):
         self._runaway(Tn, y)
