@@ -102,24 +102,29 @@ EXTRA_EVENTS = 20    # located crossings of P_L's sign a parted step sequence ad
 
 
 def test_no_load_variants_keep_the_single_runs_dips(patches_dir):
-    """noload-ramp: P_L slides along 0 under the sqrt|P_L| hole flow, and the interpolant
-    keeps dipping across P_L = 0 while the field pushes it back. The batch must treat
-    those dips as the single run does (the step's error, bits kept): it used to locate
-    each as two events (254 and 525 events against the single runs' 20). The signals
-    outside the square-root chain (P_L, Y_c, ...) agree within TOL_MU; the chain, whose
-    step sequences part by rounding, within SQRT_TOL_MU; the events are the single
-    run's, except where a parted step sequence adds a flip and its flip back (a few:
-    EXTRA_EVENTS). The single run takes implicit steps where the case is stiff, the batch
-    explicit ones."""
+    """noload-ramp: P_L is pulled onto 0 by the sqrt|P_L| hole flow, and the interpolant
+    keeps dipping across P_L = 0 while the field pushes it back. A variant that stays in
+    the batch must treat those dips as the single run does (the step's error, bits
+    kept): it used to locate each as two events (254 and 525 events against the single
+    runs' 20). Its signals outside the square-root chain (P_L, Y_c, ...) agree within
+    TOL_MU; the chain, whose step sequences part by rounding, within SQRT_TOL_MU; its
+    events are the single run's, except where a parted step sequence adds a flip and its
+    flip back (a few: EXTRA_EVENTS). A variant whose crossing lands where both sides pull
+    onto P_L = 0 is handed to the single stepper (the batch has no sliding flow and no
+    implicit steps), so its row is the single run's, exactly."""
     patch = str(patches_dir / "copying_system.patch")
-    sw = eai680.sweep(patch, case="noload-ramp", vary={"P_s": [900, 1000]}, traces=True)
-    for v, ps in enumerate((900, 1000)):
-        single = eai680.run(patch, case="noload-ramp", set={"P_s": ps})
+    sw = eai680.sweep(patch, case="noload-ramp", vary={"P_s": [900, 1000], "G_a": [0.05, 0.1]},
+                      traces=True)
+    assert [r.alone for r in sw.runs] == [False, True, False, True]
+    for v in range(len(sw)):
+        settings = dict(zip(sw.names, sw.values[v]))
+        single = eai680.run(patch, case="noload-ramp", set=settings)
         batch, model = sw.runs[v], single.model
+        if batch.alone:
+            assert batch.stats == single.result.stats and batch.events == single.events
+            assert np.array_equal(batch.Y, single.result.Y)
+            continue
         assert batch.stats["events"] <= single.result.stats["events"] + EXTRA_EVENTS
-        # the batch stays on explicit steps, and dips; the single run's stiff stretch is
-        # on implicit steps (docs/SWEEPS.md)
-        assert batch.stats["dips"] > 50 and single.result.stats["implicit_steps"] > 0
         chain = np.isin(model.signals, SQRT_CHAIN)
         assert_allclose(batch.T, single.T, rtol=0, atol=1e-12)
         for cols, tol in ((~chain, TOL_MU), (chain, SQRT_TOL_MU)):
@@ -129,6 +134,38 @@ def test_no_load_variants_keep_the_single_runs_dips(patches_dir):
             tol = (SQRT_TOL_MU if chain[sig] else TOL_MU) * abs(f)
             assert abs(sw.final(lab)[v] - f * single.result.Y[-1, sig]) <= tol
             assert abs(sw.peak(lab)[v] - abs(f) * single.result.peaks[sig]) <= tol
+
+
+def test_a_sliding_variant_is_its_single_run(write_patch):
+    """A comparator whose both sides pull onto its surface: a single run follows the
+    sliding (Filippov) flow and reports the chatter; the batch, which has none, flipped
+    the comparator at every tiny step and never ended (over 60 s for 3 s of computer
+    time). Such a variant is now run alone by the single stepper: its row is the single
+    run's, chatter message included; the variant that never reaches the surface stays
+    in the batch."""
+    text = """\
+[machine]
+until = 3
+sample = 0.01
+[parameters]
+r = 0.5
+[elements]
+A001 int in=S01 ic=-0.5 label=[x/1]
+C01 cmp a=A001
+P001 pot in=+1 k=r
+P002 pot in=-1 k=0.5
+S01 switch in=P001 alt=P002 ctl=C01
+"""  # x rises from -0.5 at 0.5 MU/s, reaches 0 at T = 1 and, for r = 0.5, slides there
+    path = write_patch(text)
+    sw = eai680.sweep(path, vary={"r": [0.5, 0.1]}, traces=True)
+    assert [r.alone for r in sw.runs] == [True, False]
+    single = eai680.run(path)
+    assert np.array_equal(sw.runs[0].Y, single.result.Y)
+    assert sw.message(0) == single.result.chatter[0].describe()
+    assert "C01 chattered from T=1 s" in sw.message(0)
+    other = eai680.run(path, set={"r": 0.1})
+    assert not other.result.chatter and sw.message(1) == ""
+    assert abs(sw.final("x")[1] - other.trace("x")[-1]) < 1e-9
 
 
 def test_a_faulting_variant_does_not_stop_the_others(write_patch):

@@ -32,7 +32,7 @@ non-finite output) or halts at an overload stops there and is reported; the othe
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -42,7 +42,7 @@ from .dopri import GROW_MAX, ORDER_EXP, SAFETY, SHRINK_MIN
 from .sliding import pushes_back_rows
 from .solver import (DIP_MIN_THETA, DIP_XTOL, EVENT_XTOL, GOLDEN, MAX_EVENT_CASCADE,
                      MAX_STEP_SAMPLES, PEAK_ITERATIONS, RUNAWAY_MU, Lamps, Overload, RunResult,
-                     evaluation_order, ran_away)
+                     evaluation_order, ran_away, simulate)
 
 _AM = [np.array(a) for a in dopri.A]
 LOCATE_ITERATIONS = 200   # as the single run's regula falsi
@@ -64,6 +64,8 @@ class VariantRun:
     fault: RunFault | None = None
     T: np.ndarray | None = None   # samples, when traces were asked for
     Y: np.ndarray | None = None
+    chatter: list = field(default_factory=list)   # solver.Chatter: where it slid
+    alone: bool = False           # run by the single stepper (it may slide: _hand_over_sliding)
 
     def result(self) -> RunResult:
         """As a single run's RunResult (traces required)."""
@@ -179,6 +181,7 @@ class BatchStepper:
         self.nfev = np.ones(B, dtype=int)
         self._cached = None
         self.waiting = np.zeros(B, dtype=bool)    # an accepted step waits for its search
+        self.alone = np.zeros(B, dtype=bool)      # sliding: run by the single stepper
         self._pending = []                        # [(iteration, step arrays)]
         self.n_iter = 0
         for v in range(B):
@@ -265,7 +268,7 @@ class BatchStepper:
                     shown = time.monotonic()
                     frac = np.where(self.done, 1.0, np.minimum(self.T / self.T_end, 1.0))
                     self.progress(float(frac.mean()), int(self.done.sum()), B, shown - t0)
-        return [self._result(v) for v in range(B)]
+        return [self._alone(v) if self.alone[v] else self._result(v) for v in range(B)]
 
     def _iteration(self, r):
         """One attempted step of every variant r (computed over the active set A)."""
@@ -516,6 +519,14 @@ class BatchStepper:
         """Flip every bit its surface disagrees with at the current instant, repeatedly
         (solver._Stepper._flip, for the variants e at their events)."""
         bc, live = self.bc, np.asarray(e)
+        before = bc.bits[live].copy()
+        try:
+            self._cascade(live)
+        finally:
+            self._hand_over_sliding(np.asarray(e), before)
+
+    def _cascade(self, live):
+        bc = self.bc
         for _ in range(MAX_EVENT_CASCADE):
             Pl = bc.part(live)
             _, ye, auxe, rde = bc.deriv(self.x[live], Pl)
@@ -547,6 +558,35 @@ class BatchStepper:
         for v, row in zip(live, flip):
             self._fail(v, float(self.T[v]), bc.models[v].surfaces[int(np.argmax(row))].owner,
                        "switching chatters: the surfaces keep flipping at one instant")
+
+    def _hand_over_sliding(self, e, before):
+        """The batch has no sliding flow (solver.py's Filippov average, sliding.py): a
+        variant whose event flipped a surface without hysteresis that its new side's
+        field pushes straight back across, so that both sides pull onto it (where a
+        single run may begin to slide), is taken out of the batch and run alone by the
+        single-run stepper (``_result``). Its row is then the single run's by
+        construction; the test is the dips' (sliding.pushes_back_rows), so a variant
+        that crosses and goes on stays in the batch."""
+        bc = self.bc
+        live = ~self.done[e]
+        if not bc.n_int or not live.any():
+            return
+        e, before = e[live], before[live]
+        flipped = bc.bits[e] != before
+        hyst = np.array([bc.circs[v].off0 != bc.circs[v].off1 for v in e]).reshape(flipped.shape)
+        flipped &= ~hyst
+        c = np.flatnonzero(flipped.any(axis=1))
+        if not len(c):
+            return
+        g = e[c]
+        f = bc.deriv(self.x[g], bc.part(g))[0]
+        P2 = bc.part(np.r_[g, g])
+        back = pushes_back_rows(lambda X: bc.surfaces_at(X, P2), self.x[g], f, before[c],
+                                flipped[c])
+        self.nfev[g] += 3
+        for v in g[back]:
+            self.alone[v] = True
+            self.done[v] = True
 
     # --------------------------------------------------------------- domains
     def _ran_away(self, g, T_at, y, rows):
@@ -749,6 +789,20 @@ class BatchStepper:
         self.k_next[g] = np.maximum(k0, k1)
 
     # ---------------------------------------------------------------- result
+    def _alone(self, v):
+        """The single run of variant v (``_hand_over_sliding``), as a VariantRun."""
+        model = self.bc.models[v]
+        try:
+            r = simulate(model)
+        except RunFault as exc:
+            return VariantRun(model, self.peaks[v].copy(), self.y_last[v].copy(), [], [],
+                              {}, fault=exc, alone=True)
+        run = VariantRun(model, r.peaks, r.Y[-1].copy(), r.overloads, r.events, r.stats,
+                         r.halted, None, chatter=r.chatter, alone=True)
+        if self.keep:
+            run.T, run.Y = r.T, r.Y
+        return run
+
     def _result(self, v):
         model, ts = self.bc.models[v], self.ts[v]
         T_now = self.T[v]

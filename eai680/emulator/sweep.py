@@ -126,7 +126,7 @@ class Sweep:
             return str(r.fault)
         if r.halted is not None:
             return f"halted to HOLD at the first overload: {r.halted[0]} at T={r.halted[1]:.6g} s"
-        return ""
+        return "; ".join(c.describe() for c in r.chatter)
 
     def _per_run(self, f):
         return np.array([np.nan if r is None else f(r) for r in self.runs], dtype=float)
