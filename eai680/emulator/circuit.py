@@ -277,6 +277,13 @@ class Regime:
         self.x_at, self.nl_at = slice(1, 1 + len(circ.int_sig)), slice(1 + len(circ.int_sig), nb)
         self.nl_sig = np.array(nl_sig, dtype=int)
         self.off = np.where(bits, circ.off1, circ.off0)   # the surfaces' offsets
+        # the surfaces signed so that a value below 0 disagrees with its latched bit
+        # (-g for a clear bit): negating every product and the offset negates the sums
+        # exactly, so the sign test is the one of the values themselves (``crosses``)
+        sign = np.where(bits, 1.0, -1.0)
+        S = circ.S
+        self.S_signed = Rows(S.n_rows, (S.row, S.src, S.coef * sign[S.row]))
+        self.off_signed = sign * self.off
         self.f_entries = _entries([sub[s] for s in range(circ.n_sig)])
         self.F = sparse_map(circ.n_sig, self.f_entries)
         d = [_over(el.d_row(), sub) for el in circ.m.integrators]
@@ -323,6 +330,7 @@ class Circuit:
         self.S = Rows(ns, [(i, j, c) for i, s in enumerate(model.surfaces) for j, c in s.row])
         self.off0 = np.array([s.off0 for s in model.surfaces], dtype=float)
         self.off1 = np.array([s.off1 for s in model.surfaces], dtype=float)
+        self._ext2 = np.empty((2, 2 * n + self.n_int))   # [y, aux, rd] of two points
         machine = model.values.machine
         self.groups = []
         for lin, nl in model.levels:
@@ -433,6 +441,22 @@ class Circuit:
             return np.zeros(y.shape[:-1] + (0,))
         ext = np.concatenate((y, aux, rd), axis=-1)
         return self.S.apply(ext) + self.reg.off
+
+    def crosses(self, out_a, out_b):
+        """True when a surface disagrees with its latched bit (a value of the wrong sign;
+        zero agrees with either) at either of two points, given as deriv's (f, y, aux,
+        rd): the test of every accepted step, both points at once (the values are the
+        ones ``surface_values`` gives, signed)."""
+        E = self._ext2
+        n = self.n_sig
+        for row, (_, y, aux, rd) in zip(E, (out_a, out_b)):
+            row[:n] = y
+            row[n:2 * n] = aux
+            row[2 * n:] = rd
+        reg = self.reg
+        G = reg.S_signed.apply(E)
+        G += reg.off_signed
+        return bool((G < 0.0).any())
 
     def consistent_bits(self, x, bits=None, max_iter=20):
         """Bits that agree with the surfaces at state x (the start of a run, or static test).

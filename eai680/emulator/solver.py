@@ -97,6 +97,9 @@ STIFF_ZERO = 1e-12       # modes this much slower than the fastest count as zero
 SINK_CHUNK_ROWS = 4096   # rows handed to a sink at a time
 MEMORY_TRACE_BYTES = 2 ** 30  # a trace kept in memory (no sink) may take this much
 PROGRESS_STEPS = 500     # steps between progress calls and wall-time checks
+SAMPLE_SINGLE_MAX = 3    # a step's inner sample rows up to this many are evaluated one by
+                         # one (the copying patch: 1 row ~8 us, 2 rows 15 us one by one
+                         # against 27 us as a batch; 4 rows 45 us against 26 us)
 DIP_MIN_THETA = 1e-3     # a dip this early in a step is taken as a crossing (no stall)
 DIP_XTOL = 1e-6          # a dip is told from a crossing once bracketed to this fraction
                          # of the window, and the step ends there: no search to EVENT_XTOL
@@ -118,7 +121,6 @@ EXPLICIT_MARGIN = 0.5    # back to the explicit method after NONSTIFF_STEPS impl
                          # whose next step is this far inside its stability limit (h rho <
                          # EXPLICIT_MARGIN * STABILITY_LIMIT), so it does not at once hover
                          # on the boundary again
-_NONE = np.zeros(0)
 _TINY = np.finfo(float).tiny
 
 
@@ -247,18 +249,20 @@ class _Samples:
 
     def due(self, T1, limit):
         """Sample times up to T1 (at most ``limit`` of them), from the next one on: the
-        grid rows j * sample_T <= T1 (a prefix, counted in scalars), then the end row."""
+        grid rows j * sample_T <= T1 (a prefix, counted in scalars), then the end row;
+        a list of floats (a step's one or two rows cost less so than as an array)."""
         k, hi = self.k, min(self.rows, self.k + limit)
         last = T1 * (1 + SAMPLE_RTOL) + _TINY
         if k >= hi or self.time(k) > last:
-            return _NONE
+            return []
         j = min(hi, self.n, int(last / self.dT) + 2)   # rows from here on are past T1
         while j > k and (j - 1) * self.dT > last:
             j -= 1
         j = max(j, k)
-        Ts = np.arange(k, j) * self.dT
+        dT = self.dT
+        Ts = [i * dT for i in range(k, j)]     # (a list of floats: the same products)
         if hi > self.n and j == self.n and self.T_end <= last:
-            Ts = np.append(Ts, self.T_end)
+            Ts.append(self.T_end)
         return Ts
 
     def slots(self, n):
@@ -638,12 +642,19 @@ class _Stepper:
                 Y[0] = self.outputs(dense(x, h, K, (Ts[0] - self.T) / h))
                 np.maximum(self.peaks, np.abs(Y[0]), out=self.peaks)
             elif inner:
-                X = dense_many(x, h, K, (Ts[:inner] - self.T) / h)
-                if self.sliding is None:
-                    top = self.circ.sample_rows(X, Y[:inner])
+                X = dense_many(x, h, K, (np.array(Ts[:inner]) - self.T) / h)
+                if inner <= SAMPLE_SINGLE_MAX:
+                    # (each row evaluates as it would in the batch: the same numbers)
+                    peaks = self.peaks
+                    for xr, yr in zip(X, Y):
+                        self.outputs(xr, out=yr)
+                        np.maximum(peaks, np.abs(yr), out=peaks)
                 else:
-                    top = peak_rows(self.outputs(X, out=Y[:inner]))
-                np.maximum(self.peaks, top, out=self.peaks)
+                    if self.sliding is None:
+                        top = self.circ.sample_rows(X, Y[:inner])
+                    else:
+                        top = peak_rows(self.outputs(X, out=Y[:inner]))
+                    np.maximum(self.peaks, top, out=self.peaks)
             if inner < n:
                 Y[inner] = y1
             s.commit(Ts)
@@ -673,6 +684,8 @@ class _Stepper:
         earlier, and is not searched. A dip is told once the first search has bracketed
         it to DIP_XTOL, where it ends; a crossing is searched on to EVENT_XTOL."""
         if not len(self.bits):
+            return None
+        if self.sliding is None and not self.circ.crosses(outm, out1):
             return None
         g, bits = self._switch_values(outm[1], outm[2], outm[3], xm)
         cr = _mismatch(bits, g)
