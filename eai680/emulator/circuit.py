@@ -277,13 +277,17 @@ class Regime:
         self.x_at, self.nl_at = slice(1, 1 + len(circ.int_sig)), slice(1 + len(circ.int_sig), nb)
         self.nl_sig = np.array(nl_sig, dtype=int)
         self.off = np.where(bits, circ.off1, circ.off0)   # the surfaces' offsets
-        # the surfaces signed so that a value below 0 disagrees with its latched bit
-        # (-g for a clear bit): negating every product and the offset negates the sums
-        # exactly, so the sign test is the one of the values themselves (``crosses``)
+        # the surfaces at two points [ext_a, ext_b], signed so that a value below 0
+        # disagrees with its latched bit (-g for a clear bit): negating every product and
+        # the offset negates the sums exactly, so the sign test is the one of the values
+        # themselves (``crosses``)
         sign = np.where(bits, 1.0, -1.0)
-        S = circ.S
-        self.S_signed = Rows(S.n_rows, (S.row, S.src, S.coef * sign[S.row]))
-        self.off_signed = sign * self.off
+        S, ns, n_ext = circ.S, len(bits), 2 * circ.n_sig + circ.n_int
+        coef = S.coef * sign[S.row]
+        self.S_pair = Rows(2 * ns, (np.concatenate((S.row, S.row + ns)),
+                                    np.concatenate((S.src, S.src + n_ext)),
+                                    np.concatenate((coef, coef))))
+        self.off_pair = np.tile(sign * self.off, 2)
         self.f_entries = _entries([sub[s] for s in range(circ.n_sig)])
         self.F = sparse_map(circ.n_sig, self.f_entries)
         d = [_over(el.d_row(), sub) for el in circ.m.integrators]
@@ -330,7 +334,6 @@ class Circuit:
         self.S = Rows(ns, [(i, j, c) for i, s in enumerate(model.surfaces) for j, c in s.row])
         self.off0 = np.array([s.off0 for s in model.surfaces], dtype=float)
         self.off1 = np.array([s.off1 for s in model.surfaces], dtype=float)
-        self._ext2 = np.empty((2, 2 * n + self.n_int))   # [y, aux, rd] of two points
         machine = model.values.machine
         self.groups = []
         for lin, nl in model.levels:
@@ -447,15 +450,9 @@ class Circuit:
         zero agrees with either) at either of two points, given as deriv's (f, y, aux,
         rd): the test of every accepted step, both points at once (the values are the
         ones ``surface_values`` gives, signed)."""
-        E = self._ext2
-        n = self.n_sig
-        for row, (_, y, aux, rd) in zip(E, (out_a, out_b)):
-            row[:n] = y
-            row[n:2 * n] = aux
-            row[2 * n:] = rd
         reg = self.reg
-        G = reg.S_signed.apply(E)
-        G += reg.off_signed
+        G = reg.S_pair.apply(np.concatenate(out_a[1:] + out_b[1:]))
+        G += reg.off_pair
         return bool((G < 0.0).any())
 
     def consistent_bits(self, x, bits=None, max_iter=20):

@@ -62,6 +62,14 @@ def dense(x0, h, K, theta):
     return x0 + h * (K.T @ (P @ th))
 
 
+_P_MID = P @ np.array([0.5, 0.5 ** 2, 0.5 ** 3, 0.5 ** 4])   # (dense's P @ th at 0.5)
+
+
+def dense_mid(x0, h, K):
+    """The interpolant at the middle of the step: dense(x0, h, K, 0.5), the same numbers."""
+    return x0 + h * (K.T @ _P_MID)
+
+
 def dense_many(x0, h, K, thetas):
     """The interpolant at several fractions at once: shape (len(thetas), n)."""
     th = np.asarray(thetas, dtype=float)[:, None] ** np.arange(1, 5)

@@ -76,7 +76,7 @@ from ..errors import RunFault, UsageError
 from . import rosenbrock
 from .circuit import Circuit, peak_rows
 from .dopri import (NONSTIFF_STEPS, STABILITY_LIMIT, UNDERFLOW, StepControl, StiffnessTest, dense,
-                    dense_many, dp_step, jacobian)
+                    dense_many, dense_mid, dp_step, jacobian)
 from .sliding import Sliding, pushes_back, slides
 
 __all__ = ["simulate", "RunResult", "Overload", "Chatter", "SampleSink", "MemorySink", "trace_rows"]
@@ -555,18 +555,18 @@ class _Stepper:
                 self._fault(self.T + th * h, y)   # (rounding: report at the point itself)
             prev = th
 
-    def _step_clean(self, ys, A):
-        """True when no output of the step's points ys (middle, end; A = |ys|) ran away
-        and no domain form left its domain there: then ``_check_domain`` has nothing to
-        do. The same comparisons it makes, without locating anything."""
+    def _step_clean(self, Ys, A):
+        """True when no output of the step's points Ys (middle, end: 2 x n_signals; A =
+        |Ys|) ran away and no domain form left its domain there: then ``_check_domain``
+        has nothing to do. The same comparisons it makes (both points at once), without
+        locating anything."""
         if not A.max() <= RUNAWAY_MU:         # (a NaN fails this too)
             return False
         if self.has_domain:
+            groups = self.circ.all_groups
             for i in self.domain_groups:
-                g = self.circ.all_groups[i]
-                for y in ys:
-                    if g.margins(y, self.check_sqrt)[1].max() >= 0:
-                        return False
+                if groups[i].margins(Ys, self.check_sqrt)[1].max() >= 0:
+                    return False
         return True
 
     # ------------------------------------------------------------ overloads
@@ -948,7 +948,7 @@ class _Stepper:
         """The bookkeeping of an accepted step; returns the next h (None: the run halted)."""
         x, T = self.x, self.T
         h_next = self.grow(h, err)
-        xm = dense(x, h, K, 0.5)
+        xm = dense_mid(x, h, K)
         outm = self.rhs(xm)
         self.nfev += 1
         found = self._locate_surfaces(x, h, K, xm, outm, x1, out1)
@@ -968,15 +968,17 @@ class _Stepper:
         y1 = out1[1]
         tm = 0.5 * theta_end
         ys = (ym, y1)
-        A = np.abs(ys)
-        top = np.maximum(A[0], A[1])
-        if self._step_clean(ys, A) and self._quiet(top):
-            # nothing ran away, left its domain or came near the overload threshold:
-            # the peaks are the step's points' (the samples add theirs)
+        Ys = np.array(ys)
+        A = np.abs(Ys)
+        top = A.max(axis=0)
+        if not self._step_clean(Ys, A):
+            self._check_domain(x, h, K, (tm, theta_end), ys)
+        if self._quiet(top):
+            # nothing came near the overload threshold: the peaks are the step's
+            # points' (the samples add theirs)
             np.maximum(self.peaks, top, out=self.peaks)
             halt_theta = None
         else:
-            self._check_domain(x, h, K, (tm, theta_end), ys)
             mid_peak = self._step_peaks(x, h, K, theta_end, ym, y1)
             halt_theta = self._overloads(x, h, K, (tm, theta_end), ys, mid_peak)
         if halt_theta is not None:
