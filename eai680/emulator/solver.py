@@ -577,11 +577,12 @@ class _Stepper:
         ``_overloads`` no crossing to locate, no excursion to extend and nothing to halt on."""
         return not self.lamps.over.any() and not top[self.amps].max(initial=0.0) > self.lamps.thr
 
-    def _step_peaks(self, x, h, K, theta_end, ym, y1):
+    def _step_peaks(self, x, h, K, theta_end, A_amps):
         """|y| of the amplifiers at the middle, with the peak of any overloaded amplifier
-        that peaks inside this step located (golden section)."""
+        that peaks inside this step located (golden section). A_amps: the amplifiers' |y|
+        at the middle and the end (2 x n_amplifiers)."""
         amps = self.amps
-        a, b, c = np.abs(self.y_prev[amps]), np.abs(ym[amps]), np.abs(y1[amps])
+        a, b, c = np.abs(self.y_prev[amps]), A_amps[0].copy(), A_amps[1]
         for j in np.flatnonzero((b > a) & (b >= c) & (b > self.lamps.thr)):
             sj = amps[j]
             b[j] = max(b[j], _golden_max(
@@ -589,16 +590,17 @@ class _Stepper:
             self.peaks[sj] = max(self.peaks[sj], b[j])
         return b
 
-    def _overloads(self, x, h, K, thetas, ys, mid_peak):
-        """Track threshold crossings over the sub-intervals; return the halt theta or None."""
+    def _overloads(self, x, h, K, thetas, A, A_amps, mid_peak):
+        """Track threshold crossings over the sub-intervals (A: |y| at their ends, A_amps
+        its amplifiers' columns); return the halt theta or None."""
         amps, L = self.amps, self.lamps
         prev_t = 0.0
         starts = {}
-        for n, (th, y) in enumerate(zip(thetas, ys)):
-            ay = np.abs(y[amps])
+        for n, (th, ay) in enumerate(zip(thetas, A_amps)):
             a = mid_peak if n == 0 else ay
             now = ay > L.thr
-            for j in np.flatnonzero(now != L.over):
+            changed = now != L.over
+            for j in np.flatnonzero(changed) if changed.any() else ():
                 sj = amps[j]
 
                 def fun(u, a0=prev_t, b0=th, sj=sj):
@@ -610,8 +612,7 @@ class _Stepper:
                     starts[j] = tc
                 else:
                     L.close(j, self.T + tc * h)
-            if L.over.any():
-                L.peak = np.where(L.over, np.maximum(L.peak, a), L.peak)
+            np.maximum(L.peak, a, out=L.peak, where=L.over)
             if self.halt:
                 hit = np.flatnonzero(L.counting())
                 if len(hit):
@@ -619,7 +620,7 @@ class _Stepper:
                     k = int(np.argmin(tcs))
                     self.halted = (self.names[amps[hit[k]]], self.T + tcs[k] * h)
                     return tcs[k]
-            self.peaks = np.maximum(self.peaks, np.abs(y))
+            np.maximum(self.peaks, A[n], out=self.peaks)
             prev_t = th
         return None
 
@@ -979,8 +980,9 @@ class _Stepper:
             np.maximum(self.peaks, top, out=self.peaks)
             halt_theta = None
         else:
-            mid_peak = self._step_peaks(x, h, K, theta_end, ym, y1)
-            halt_theta = self._overloads(x, h, K, (tm, theta_end), ys, mid_peak)
+            A_amps = A[:, self.amps]
+            mid_peak = self._step_peaks(x, h, K, theta_end, A_amps)
+            halt_theta = self._overloads(x, h, K, (tm, theta_end), A, A_amps, mid_peak)
         if halt_theta is not None:
             Tc = T + halt_theta * h
             xh = dense(x, h, K, halt_theta)
