@@ -296,6 +296,7 @@ class Regime:
         self.dop_entries = _entries([row if on else {} for row, on in zip(d, self.opmask)])
         self.Dop = linear_map(len(d), nb, self.dop_entries)
         self.dop = _product(self.Dop)
+        self.d = _product(self.D)
 
     def batch_rows(self):
         """Its maps as Rows, for a sweep's batch to stack per variant: per step the port
@@ -434,9 +435,16 @@ class Circuit:
 
     def deriv(self, x):
         """(integrator derivatives, signals, raw nonlinear outputs, raw integrator inputs)."""
-        b = self.base(np.asarray(x, dtype=float))
+        x = np.asarray(x, dtype=float)
+        reg = self.reg
+        b = self.base(x)
+        if x.ndim == 1:     # (one state, as _outputs and D.apply do it, without their tests)
+            aux = np.zeros(self.n_sig)
+            aux[reg.nl_sig] = b[reg.nl_at]
+            rd = reg.d(b)
+            return rd * reg.opmask, reg.F.apply(b), aux, rd
         y, aux = self._outputs(b)
-        rd = self.reg.D.apply(b)
+        rd = reg.D.apply(b)
         return rd * self.opmask, y, aux, rd
 
     def surface_values(self, y, aux, rd):

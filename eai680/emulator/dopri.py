@@ -4,6 +4,8 @@ side is any function ``deriv(x) -> (f, ...)`` whose first item is dx/dT.
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 # Dormand-Prince 5(4) tableau (Dormand & Prince 1980), with its 4th-order dense output:
@@ -124,7 +126,7 @@ class StepControl:
         if not len(x):
             return 0.0
         e = h * (E @ K) / (self.atol + self.rtol * np.maximum(np.abs(x), np.abs(x1)))
-        return float(np.sqrt((e @ e) / len(e)))
+        return math.sqrt((e @ e) / len(e))     # (math.sqrt rounds as np.sqrt does)
 
     @staticmethod
     def rejected(h, err):
