@@ -49,8 +49,8 @@ class FnGroup(Group):
     def ports(self):
         return [[[(e.ins[0][0], 1.0)] for e in self.els]]
 
-    def law(self, x):
-        return self.y_s + self.slope * (self.gi * x - self.x_s)
+    def law(self, x, out=None):
+        return np.add(self.y_s, self.slope * (self.gi * x - self.x_s), out=out)
 
 
 @dataclass(eq=False)

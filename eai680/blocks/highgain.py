@@ -42,8 +42,8 @@ class _Forms(Group):
 class SqrtGroup(_Forms):
     FAULT = "square-root form with input {:.6g} MU (needs >= 0)"
 
-    def law(self, s):
-        return -np.sqrt(np.maximum(self.c * s, 0.0))
+    def law(self, s, out=None):
+        return np.negative(np.sqrt(np.maximum(self.c * s, 0.0)), out=out)
 
     def margins(self, y, sqrt=True):
         if not sqrt:
@@ -58,9 +58,9 @@ class DivGroup(_Forms):
     def ports(self):
         return super().ports() + [[[(e.divisor, 1.0)] for e in self.els]]
 
-    def law(self, s, v):
+    def law(self, s, v, out=None):
         with np.errstate(divide="ignore", invalid="ignore"):
-            return self.c * s / v
+            return np.divide(self.c * s, v, out=out)
 
     def margins(self, y, sqrt=True):
         v = self.inputs(y)[1]

@@ -168,8 +168,8 @@ class Group:
     """Every element of one nonlinear kind in one level, evaluated as one numpy operation.
 
     A kind's group declares its ``ports()``: the inputs its law reads, each a linear
-    function of the signals (one row per element), and its ``law(*u)``: the unlimited
-    (raw) outputs from the port values u, each (..., n_elements). ``raw(y, take)`` reads
+    function of the signals (one row per element), and its ``law(*u, out=None)``: the
+    unlimited (raw) outputs from the port values u, each (..., n_elements). ``raw(y, take)`` reads
     the ports from the signals y (a pick where a port is one signal, ``take(idx)``, with
     or without a leading batch axis; a product with the port matrix otherwise) and
     applies the law; the circuit's condensed evaluation (circuit.py) reads the ports
@@ -208,8 +208,10 @@ class Group:
         """Per input port, one row [(signal, coefficient)] per element."""
         return []
 
-    def law(self, *u):
-        """The raw outputs from the port values (each (..., n_elements))."""
+    def law(self, *u, out=None):
+        """The raw outputs from the port values (each (..., n_elements)); ``out``, if
+        given, receives them (and is returned): the circuit's single-state evaluation
+        writes them straight into its base values, without a temporary and a copy."""
         raise NotImplementedError
 
     def set_bits(self, bits):

@@ -20,8 +20,8 @@ class MultiplierGroup(Group):
     def ports(self):
         return [[[(e.ins[k][0], 1.0)] for e in self.els] for k in (0, 1)]
 
-    def law(self, x, y):
-        return self.c * x * y
+    def law(self, x, y, out=None):
+        return np.multiply(self.c * x, y, out=out)
 
 
 @dataclass(eq=False)

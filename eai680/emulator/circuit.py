@@ -389,7 +389,10 @@ class Circuit:
             for product, known, calls in reg.single:
                 u = product(known)
                 for law, pick, several, out in calls:
-                    out[...] = law(*pick(u)) if several else law(pick(u))
+                    if several:
+                        law(*pick(u), out=out)
+                    else:
+                        law(pick(u), out=out)
             return b
         b = np.empty(x.shape[:-1] + (reg.n_base,))
         b[..., 0] = 1.0
