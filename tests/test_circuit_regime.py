@@ -142,3 +142,48 @@ def test_a_regime_is_condensed_once():
     assert circ.reg is not first
     circ.set_bits(a)
     assert circ.reg is first
+
+
+def test_a_law_writes_into_out():
+    """A group's law given ``out`` fills it and returns it, with the numbers it returns
+    without (the single-state evaluation writes the raw outputs into its base so)."""
+    rng = np.random.default_rng(5)
+    seen = set()
+    for model in models():
+        circ = Circuit(model)
+        x = model.x0 + rng.normal(size=len(model.x0)) * 0.4
+        circ.set_bits(circ.consistent_bits(x))
+        y = circ.signals(x)[0]
+        for g in circ.all_groups:
+            if g.latched_rows(circ.reg) is not None:
+                continue
+            u = g.inputs(y)
+            want = g.law(*u)
+            out = np.full(len(g.els), np.nan)
+            assert g.law(*u, out=out) is out
+            assert np.array_equal(out, want, equal_nan=True)
+            seen.add(type(g).__name__)
+    assert {"MultiplierGroup", "SqrtGroup", "DivGroup", "FnGroup"} <= seen, seen
+
+
+def test_the_crossing_test_is_the_surfaces_sign_test():
+    """Circuit.crosses (every accepted step's test, both points at once, on the signed
+    surfaces) says what the surface values and their latched bits say: some value of the
+    wrong sign (zero agrees with either bit) at either point."""
+    rng = np.random.default_rng(11)
+    outcomes = set()
+    for model in models():
+        circ = Circuit(model)
+        if not len(model.surfaces):
+            continue
+        for k in range(20):
+            xa = model.x0 + rng.normal(size=len(model.x0)) * 0.4
+            xb = xa + rng.normal(size=len(model.x0)) * 0.01
+            bits = circ.consistent_bits(xa) if k % 2 else rng.random(len(model.surfaces)) < 0.5
+            circ.set_bits(bits)
+            oa, ob = circ.deriv(xa), circ.deriv(xb)
+            want = any(np.where(circ.bits, g < 0, g > 0).any()
+                       for g in (circ.surface_values(*oa[1:]), circ.surface_values(*ob[1:])))
+            assert circ.crosses(oa, ob) == want
+            outcomes.add(want)
+    assert outcomes == {True, False}

@@ -660,3 +660,12 @@ def test_regime_circuits_are_reused_and_bounded():
         assert len(st.regimes) <= REGIME_CACHE
     assert st._latched(patterns[1]) is c is st._latched(patterns[1])
     assert st.circ is own and np.array_equal(own.bits, own_bits)
+
+
+def test_the_mid_point_interpolant_is_dense_at_one_half():
+    """dense_mid (every accepted step's middle) gives dense's numbers at 0.5, bit for bit."""
+    rng = np.random.default_rng(2)
+    for n in (1, 3, 7):
+        x, K = rng.normal(size=n), rng.normal(size=(7, n))
+        for h in (1e-3, 0.37, 2.0):
+            assert np.array_equal(dopri.dense_mid(x, h, K), dopri.dense(x, h, K, 0.5))
