@@ -16,7 +16,8 @@ back and forth), so each is condensed once and kept (REGIME_CACHE).
 A sweep's batch (batch.py) evaluates the same condensed maps, each variant's stacked
 (``Regime.batch_rows``). The per-level rows of the linear elements (``Circuit.lin``,
 ``condense``) are the level-by-level form the condensed one is tested against. The
-switching surfaces (S) are rows over [y, aux, rd].
+switching surfaces (S) are rows over [y, aux, rd]; each regime keeps them signed by its
+bits for two points at once (``S_pair``), the test of every accepted step (``crosses``).
 
 Arrays use the last axis for signals, so a leading batch axis is possible for the state.
 """
@@ -222,6 +223,8 @@ class Regime:
     ``nl_sig`` are the signals of the raw nonlinear outputs (base positions ``nl_at``),
     ``x_at`` the positions of the states. A clip bit that holds a nonlinear output makes
     it a constant for its readers; its raw value still fills its base position (aux).
+    ``S_pair`` and ``off_pair`` are the surfaces over [ext_a, ext_b] of two points,
+    each signed so that a value below zero disagrees with its bit (``crosses``).
     ``level_rows`` are the per-level condensed Rows of the level-by-level evaluation,
     made on demand.
     """

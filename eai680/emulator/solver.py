@@ -13,7 +13,8 @@ the sliding flow in sliding.py):
    h never exceeds max_step (default MAX_STEP_SAMPLES sample intervals, so a pulse
    shorter than half a step cannot hide between the checks) nor the end of the run.
 3. Surfaces. After an accepted step every surface is evaluated at the middle of the
-   step (on the dense-output interpolant) and at its end. A surface whose sign
+   step (on the dense-output interpolant) and at its end (both at once, signed by
+   their bits: Circuit.crosses; searched only when one disagrees). A surface whose sign
    disagrees with its bit has been crossed: the first crossing is located on the
    interpolant (EVENT_XTOL of the step), the step is cut there, the bits flip
    (repeatedly, while the flips themselves move other surfaces: at most
@@ -43,8 +44,9 @@ the sliding flow in sliding.py):
    not an overload through rounding; halt=1 drops to HOLD at the threshold crossing of
    the first excursion that counts.
 7. Samples. Rows at every sample instant (and at the end, or at the halt) come from
-   the interpolant, evaluated for all the rows of a step at once and written in place
-   into the current chunk, which goes to the sink when full: chunks of at most
+   the interpolant (a step's rows evaluated one by one up to SAMPLE_SINGLE_MAX of
+   them, else all at once: the same numbers either way) and written in place into the
+   current chunk, which goes to the sink when full: chunks of at most
    SINK_CHUNK_ROWS, in time order, each row exactly once. Without a sink the trace is
    one chunk, the array the run returns (nothing copied), after checking before the
    run that it fits (MEMORY_TRACE_BYTES).
