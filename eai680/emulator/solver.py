@@ -100,8 +100,9 @@ SINK_CHUNK_ROWS = 4096   # rows handed to a sink at a time
 MEMORY_TRACE_BYTES = 2 ** 30  # a trace kept in memory (no sink) may take this much
 PROGRESS_STEPS = 500     # steps between progress calls and wall-time checks
 SAMPLE_SINGLE_MAX = 3    # a step's inner sample rows up to this many are evaluated one by
-                         # one (the copying patch: 1 row ~8 us, 2 rows 15 us one by one
-                         # against 27 us as a batch; 4 rows 45 us against 26 us)
+                         # one: measured on the copying patch, a row costs ~7 us alone and
+                         # a batch ~17 us + 1.4 us a row (2 rows 14 against 21 us, 3 rows
+                         # 21 against 22, 4 rows 27 against 23)
 DIP_MIN_THETA = 1e-3     # a dip this early in a step is taken as a crossing (no stall)
 DIP_XTOL = 1e-6          # a dip is told from a crossing once bracketed to this fraction
                          # of the window, and the step ends there: no search to EVENT_XTOL
