@@ -237,6 +237,17 @@ def test_a_variant_that_runs_away_faults_as_its_single_run(write_patch):
     assert "ran away past 1e+100 MU" in sw.message(0) and sw.message(1) == ""
 
 
+def test_a_variant_over_its_step_budget_faults_as_its_single_run(patches_dir):
+    """max_steps counts steps, rejected steps and located events, in a sweep as in a
+    single run, and the fault says the same (solver.over_steps)."""
+    patch = str(patches_dir / "mass_spring.patch")
+    sw = eai680.sweep(patch, vary={"max_steps": [40, 1e6]})
+    assert list(sw.status)[0] == "fault" and sw.status[1] != "fault"
+    with pytest.raises(eai680.RunFault) as single:
+        eai680.run(patch, set={"max_steps": 40})
+    assert sw.message(0) == str(single.value)
+
+
 def test_halt_stops_one_variant(write_patch):
     """halt = 1 drops one variant to HOLD at its first overload; the other runs on."""
     path = write_patch("[machine]\nuntil = 1.5\nsample = 0.01\n[elements]\n"

@@ -42,7 +42,7 @@ from .dopri import GROW_MAX, ORDER_EXP, SAFETY, SHRINK_MIN
 from .sliding import pushes_back_rows
 from .solver import (DIP_MIN_THETA, DIP_XTOL, EVENT_XTOL, GOLDEN, MAX_EVENT_CASCADE,
                      MAX_STEP_SAMPLES, PEAK_ITERATIONS, RUNAWAY_MU, Lamps, Overload, RunResult,
-                     evaluation_order, ran_away, simulate)
+                     evaluation_order, over_steps, ran_away, simulate, too_few_steps)
 
 _AM = [np.array(a) for a in dopri.A]
 LOCATE_ITERATIONS = 200   # as the single run's regula falsi
@@ -184,16 +184,17 @@ class BatchStepper:
         self.alone = np.zeros(B, dtype=bool)      # sliding: run by the single stepper
         self._pending = []                        # [(iteration, step arrays)]
         self.n_iter = 0
-        for v in range(B):
-            if not np.isfinite(y0[v]).all():
-                self._fail(v, 0.0, self.names[int(np.argmax(~np.isfinite(y0[v])))],
-                           "output is not a finite number")
+        self._ran_away(np.arange(B), np.zeros(B), y0, np.ones(B, dtype=bool))
         self._domain_at(np.arange(B), np.zeros(B), y0)
         counting = self.lamps.counting()
         for v in np.flatnonzero(self.halt & counting.any(axis=1) & ~self.done):
             self.halted[v] = (self.names[self.amps[int(np.argmax(counting[v]))]], 0.0)
             self.done[v] = True
             self.T_stop[v] = 0.0
+        for v in range(B):      # (after the halts: a run held at once takes no step)
+            refused = too_few_steps(self.T_end[v], self.max_step[v], self.max_steps[v])
+            if refused:
+                self._fail(v, 0.0, "solver", refused)
 
     # ---------------------------------------------------------------- faults
     def _fail(self, v, T, who, message):
@@ -277,11 +278,11 @@ class BatchStepper:
         A, P = self._active(r)
         live = ~self.done[A] & ~self.waiting[A]
         x, T = self.x[A], self.T[A]
-        over_steps = live & ((self.steps[A] + self.rejected[A]) > self.max_steps[A])
-        for v in A[over_steps]:
-            self._fail(v, float(self.T[v]), "solver", f"more than {self.max_steps[v]:g} steps "
-                       "(machine setting max_steps); is the circuit unstable or the tolerance "
-                       "too tight?")
+        spent = self.steps[A] + self.rejected[A] + self.n_events[A]   # (as a single run counts)
+        broke = live & (spent > self.max_steps[A])
+        for v in A[broke]:
+            self._fail(v, float(self.T[v]), "solver",
+                       over_steps(self.max_steps[v], float(self.T[v]), float(self.T_end[v])))
         h = np.minimum(np.minimum(self.h[A], self.max_step[A]), self.T_end[A] - T)
         K = np.empty((7, len(A), n))
         K2 = K.reshape(7, -1)           # the stages as rows: one matrix product per combination
@@ -299,8 +300,8 @@ class BatchStepper:
         else:
             err = np.zeros(len(A))
         fin = np.isfinite(err)
-        ok = live & fin & (err <= 1.0) & ~over_steps
-        bad = live & ~ok & ~over_steps
+        ok = live & fin & (err <= 1.0) & ~broke
+        bad = live & ~ok & ~broke
         if bad.any():
             rb = A[bad]
             self.rejected[rb] += 1

@@ -387,6 +387,23 @@ def _golden_max(f, lo, hi):
     return max(fu, fv)
 
 
+def over_steps(max_steps, T, T_end):
+    """What a run that ran out of its step budget says (a single run, a sweep's variant);
+    the budget counts steps accepted and rejected and located events."""
+    return (f"the run needs more than max_steps = {max_steps:g} steps and events (it reached "
+            f"T={T:.6g} s of {T_end:.6g} s)")
+
+
+def too_few_steps(T_end, max_step, max_steps):
+    """Why a run is refused before its first step, when max_step leaves it more steps to
+    take than max_steps allows; else None."""
+    least = T_end / max_step
+    if least > max_steps:
+        return (f"max_step = {max_step:.3g} s: the run needs at least {_count(least)} steps, "
+                f"more than max_steps = {_count(max_steps)}")
+    return None
+
+
 def evaluation_order(model):
     """Signals in the order the circuit computes them (the first bad one is the cause)."""
     order = [el.sig for el in model.integrators]
@@ -873,9 +890,8 @@ class _Stepper:
         st = self.stats
         n = st["steps"] + st["rejected"] + st["events"]   # (an event costs about a step)
         if n > self.max_steps:
-            raise self.fault("solver", self.T, f"the run needs more than max_steps = "
-                             f"{self.max_steps:g} steps and events (it reached T={self.T:.6g} s of "
-                             f"{self.T_end:.6g} s){self._why_slow()}")
+            raise self.fault("solver", self.T, over_steps(self.max_steps, self.T, self.T_end)
+                             + self._why_slow())
         if n % PROGRESS_STEPS == 0:
             wall = time.monotonic() - self.t0
             if self.max_wall > 0 and wall > self.max_wall:
@@ -1007,11 +1023,9 @@ class _Stepper:
 
     def run(self) -> RunResult:
         T_end = 0.0 if self.halted else self.T_end
-        least = T_end / self.max_step
-        if least > self.max_steps:
-            raise self.fault("solver", 0.0, f"max_step = {self.max_step:.3g} s: the run needs "
-                             f"at least {_count(least)} steps, more than max_steps = "
-                             f"{_count(self.max_steps)}")
+        refused = too_few_steps(T_end, self.max_step, self.max_steps)
+        if refused:
+            raise self.fault("solver", 0.0, refused)
         h = self.ctl.first(self.x, self.f0, T_end, self.model.sample_T)
         while self.T < T_end * (1 - END_RTOL) and self.halted is None:
             self._budget()
