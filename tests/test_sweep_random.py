@@ -46,25 +46,21 @@ def random_patch(rng: random.Random) -> str:
                  + (f" max={rng.choice([0.8, 1.2])} min=-{rng.choice([0.8, 1.2])}"
                     if rng.random() < 0.3 else "") + " label=[s/1]")
     # the nonlinear stage, on the first integrator
-    kind = rng.choice(["mul", "abs", "dz", "fn", "switch", "none"])
-    nl = ints[0]
-    if kind == "mul":
-        lines.append(f"M01 mul x={ints[0]} y={ints[-1]}")
-        nl = "M01"
-    elif kind == "abs":
-        lines.append(f"A102 abs in={ints[0]}")
-        nl = "A102"
-    elif kind == "dz":
-        lines.append(f"A102 dz in={ints[0]} width=0.1")
-        nl = "A102"
-    elif kind == "fn":
-        lines.append(f"F01 fn in={ints[0]} points=-1:-0.5, 0:0, 0.5:0.8, 1:0.9")
-        nl = "F01"
-    elif kind == "switch":
+    stages = {"mul": ("M01", f"M01 mul x={ints[0]} y={ints[-1]}"),
+              "abs": ("A102", f"A102 abs in={ints[0]}"),
+              "dz": ("A102", f"A102 dz in={ints[0]} width=0.1"),
+              "fn": ("F01", f"F01 fn in={ints[0]} points=-1:-0.5, 0:0, 0.5:0.8, 1:0.9"),
+              "none": (ints[0], None)}
+    kind = rng.choice(sorted(stages) + ["switch"])
+    if kind == "switch":
         up, down = pot("+1"), pot("-1")
         lines.append(f"C01 cmp a={ints[0]}" + (" hyst=0.05" if rng.random() < 0.5 else ""))
         lines.append(f"S101 switch in={up} alt={down} ctl=C01")
         nl = "S101"
+    else:
+        nl, line = stages[kind]
+        if line:
+            lines.append(line)
     p_nl = pot(nl)
     # the chain of integrators: A001 from the loop and the nonlinear stage, each next
     # from the one before

@@ -42,7 +42,7 @@ from .dopri import GROW_MAX, ORDER_EXP, SAFETY, SHRINK_MIN
 from .sliding import pushes_back_rows
 from .solver import (DIP_MIN_THETA, DIP_XTOL, EVENT_XTOL, GOLDEN, MAX_EVENT_CASCADE,
                      MAX_STEP_SAMPLES, PEAK_ITERATIONS, RUNAWAY_MU, Lamps, Overload, RunResult,
-                     evaluation_order, over_steps, ran_away, simulate, too_few_steps)
+                     evaluation_order, over_steps, ran_away, simulate, too_few_steps, zeno)
 
 _AM = [np.array(a) for a in dopri.A]
 LOCATE_ITERATIONS = 200   # as the single run's regula falsi
@@ -182,6 +182,7 @@ class BatchStepper:
         self._cached = None
         self.waiting = np.zeros(B, dtype=bool)    # an accepted step waits for its search
         self.alone = np.zeros(B, dtype=bool)      # sliding: run by the single stepper
+        self.flip_times = [{} for _ in range(B)]  # per variant, as a single run's (zeno)
         self._pending = []                        # [(iteration, step arrays)]
         self.n_iter = 0
         self._ran_away(np.arange(B), np.zeros(B), y0, np.ones(B, dtype=bool))
@@ -524,7 +525,20 @@ class BatchStepper:
         try:
             self._cascade(live)
         finally:
+            self._zeno(live, before)
             self._hand_over_sliding(np.asarray(e), before)
+
+    def _zeno(self, e, before):
+        """solver._Stepper._zeno for the variants e: each surface an event flipped
+        (against the bits before it) is recorded; one that keeps flipping within a
+        vanishing time chatters (a fault)."""
+        for j, v in enumerate(e):
+            for k in np.flatnonzero(self.bc.bits[v] != before[j]):
+                owner = self.bc.models[v].surfaces[k].owner
+                chatters = zeno(self.flip_times[v], k, float(self.T[v]), float(self.T_end[v]),
+                                owner)
+                if chatters:
+                    self._fail(v, float(self.T[v]), owner, chatters)
 
     def _cascade(self, live):
         bc = self.bc
@@ -544,6 +558,7 @@ class BatchStepper:
                     s = model.surfaces[k]
                     self.events[v].append((float(self.T[v]), s.owner, s.name,
                                            not bool(bits[j, k])))
+
                 was = bc.resetting(v)
                 bc.set_bits(v, bits[j] ^ flip[j])
                 now = bc.resetting(v)
@@ -562,9 +577,10 @@ class BatchStepper:
 
     def _hand_over_sliding(self, e, before):
         """The batch has no sliding flow (solver.py's Filippov average, sliding.py): a
-        variant whose event flipped a surface without hysteresis that its new side's
-        field pushes straight back across, so that both sides pull onto it (where a
-        single run may begin to slide), is taken out of the batch and run alone by the
+        variant whose event flipped a surface without hysteresis (any of them, when
+        several flip together: a comparator and the limiter it drives) that its new
+        side's field pushes straight back across, so that both sides pull onto it (where
+        a single run may begin to slide), is taken out of the batch and run alone by the
         single-run stepper (``_result``). Its row is then the single run's by
         construction; the test is the dips' (sliding.pushes_back_rows), so a variant
         that crosses and goes on stays in the batch."""
@@ -579,12 +595,17 @@ class BatchStepper:
         c = np.flatnonzero(flipped.any(axis=1))
         if not len(c):
             return
-        g = e[c]
+        g, flipped = e[c], flipped[c]
         f = bc.deriv(self.x[g], bc.part(g))[0]
         P2 = bc.part(np.r_[g, g])
-        back = pushes_back_rows(lambda X: bc.surfaces_at(X, P2), self.x[g], f, before[c],
-                                flipped[c])
-        self.nfev[g] += 3
+        back = np.zeros(len(g), dtype=bool)
+        for k in np.flatnonzero(flipped.any(axis=0)):   # each surface on its own, as
+            one = np.zeros_like(flipped)                # solver._try_slide asks them
+            one[:, k] = flipped[:, k]
+            back |= one[:, k] & pushes_back_rows(lambda X: bc.surfaces_at(X, P2), self.x[g],
+                                                 f, before[c], one)
+            self.nfev[g] += 2
+        self.nfev[g] += 1
         for v in g[back]:
             self.alone[v] = True
             self.done[v] = True

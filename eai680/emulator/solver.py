@@ -394,6 +394,19 @@ def over_steps(max_steps, T, T_end):
             f"T={T:.6g} s of {T_end:.6g} s)")
 
 
+def zeno(flip_times, j, T, T_end, owner):
+    """Record that surface j flipped at T (flip_times: {surface: its last flip times});
+    what to say when it has flipped ZENO_FLIPS times within ZENO_SPAN of the run (it
+    chatters with no sliding flow to follow), else None."""
+    dq = flip_times.setdefault(j, deque(maxlen=ZENO_FLIPS))
+    dq.append(T)
+    if len(dq) == ZENO_FLIPS and dq[-1] - dq[0] <= ZENO_SPAN * T_end:
+        return (f"switching chatters: {owner} flipped {ZENO_FLIPS} times in "
+                f"{dq[-1] - dq[0]:.3g} s; give its comparator some hysteresis (hyst=) or "
+                "break the loop")
+    return None
+
+
 def too_few_steps(T_end, max_step, max_steps):
     """Why a run is refused before its first step, when max_step leaves it more steps to
     take than max_steps allows; else None."""
@@ -796,13 +809,10 @@ class _Stepper:
     def _zeno(self, flipped):
         """A surface that keeps flipping within a vanishing time chatters (a fault)."""
         for j in np.flatnonzero(flipped):
-            dq = self.flip_times.setdefault(j, deque(maxlen=ZENO_FLIPS))
-            dq.append(self.T)
-            if len(dq) == ZENO_FLIPS and dq[-1] - dq[0] <= ZENO_SPAN * self.T_end:
-                owner = self.model.surfaces[j].owner
-                raise self.fault(owner, self.T, f"switching chatters: {owner} flipped "
-                                 f"{ZENO_FLIPS} times in {dq[-1] - dq[0]:.3g} s; give its "
-                                 "comparator some hysteresis (hyst=) or break the loop")
+            owner = self.model.surfaces[j].owner
+            chatters = zeno(self.flip_times, j, self.T, self.T_end, owner)
+            if chatters:
+                raise self.fault(owner, self.T, chatters)
 
     def _latched(self, bits):
         """A circuit latched at ``bits``, from the REGIME_CACHE most recently used ones; a
