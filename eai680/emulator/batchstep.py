@@ -74,6 +74,14 @@ class VariantRun:
                          halted=self.halted)
 
 
+def _ran_away_rows(y):
+    """Per row of y, whether an output is past RUNAWAY_MU or not finite (solver.ran_away's
+    test); the whole block's max and min first, which seldom fail, with no |y| array."""
+    if not y.size or (y.max() <= RUNAWAY_MU and y.min() >= -RUNAWAY_MU):   # (NaN fails)
+        return np.zeros(len(y), dtype=bool)
+    return ~(np.abs(y).max(axis=1) <= RUNAWAY_MU)
+
+
 def _dense(x0, h, K, theta):
     """Rows of the 4th-order dense output: x0 (b, n), h (b,), K (7, b, n), theta (b,)."""
     th = np.stack([theta, theta ** 2, theta ** 3, theta ** 4], axis=-1)   # (b, 4)
@@ -357,7 +365,7 @@ class BatchStepper:
                 need |= np.where(bits, sv < 0, sv > 0).any(axis=1)
         for y in (ym, y1):
             need |= self._violation(y, g, Pg) >= 0
-            need |= ~(np.abs(y).max(axis=1, initial=0.0) <= RUNAWAY_MU)   # (NaN too)
+            need |= _ran_away_rows(y)
         amps = self.amps
         if len(amps):
             thr = self.thr[g][:, None]
@@ -614,7 +622,7 @@ class BatchStepper:
     def _ran_away(self, g, T_at, y, rows):
         """Fault the variants g (where ``rows``) whose outputs y ran away or are not
         finite, as a single run does (solver.ran_away); the rows faulted."""
-        hit = rows & ~(np.abs(y).max(axis=1, initial=0.0) <= RUNAWAY_MU)
+        hit = rows & _ran_away_rows(y)
         for r in np.flatnonzero(hit):
             v = g[r]
             sig, what = ran_away(y[r], self.order, self.amps, self.lamps, self.ts[v], v)
