@@ -57,7 +57,7 @@ def level_by_level(circ, x):
         if rows is not None:
             y[lin_idx] = rows.apply(y)
         for g in groups:
-            g.evaluate(y, aux, circ, False)
+            g.evaluate(y, aux, circ)
     rd = circ.D.apply(y)
     return rd * circ.opmask, y, aux, rd
 

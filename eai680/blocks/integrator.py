@@ -30,12 +30,10 @@ class TrackGroup(Group):
         self.ic = np.array([e.ic_sig for e in els], dtype=int)
         self.sign = np.array([e.ic_sign for e in els])
 
-    def evaluate(self, y, aux, circ, batched):
-        on = circ.ic_active[..., self.state]
+    def evaluate(self, y, aux, circ):
+        on = circ.ic_active[self.state]
         if on.any():
-            at = (Ellipsis, self.idx) if batched else self.idx
-            src = y[..., self.ic] if batched else y[self.ic]
-            y[at] = np.where(on, IC_SIGN * self.sign * src, y[at])
+            y[self.idx] = np.where(on, IC_SIGN * self.sign * y[self.ic], y[self.idx])
 
     def latched_rows(self, regime):
         """While in IC an output is its IC input's row; otherwise it stays the state."""

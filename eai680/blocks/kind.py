@@ -169,11 +169,11 @@ class Group:
 
     A kind's group declares its ``ports()``: the inputs its law reads, each a linear
     function of the signals (one row per element), and its ``law(*u, out=None)``: the
-    unlimited (raw) outputs from the port values u, each (..., n_elements). ``raw(y, take)`` reads
-    the ports from the signals y (a pick where a port is one signal, ``take(idx)``, with
-    or without a leading batch axis; a product with the port matrix otherwise) and
-    applies the law; the circuit's condensed evaluation (circuit.py) reads the ports
-    from its own condensed rows and calls the same law. With the machine's clip on, the
+    unlimited (raw) outputs from the port values u, each (..., n_elements). ``inputs(y)``
+    reads the ports from the signals y (a pick where a port is one signal, a product
+    with the port matrix otherwise); ``evaluate`` applies the law to them, level by
+    level, the reference the circuit's condensed evaluation (circuit.py) is tested
+    against: that one reads the ports from its own condensed rows and calls the same law. With the machine's clip on, the
     output is held at +-clip while the element's hi/lo surface bits say so.
     """
 
@@ -232,26 +232,20 @@ class Group:
             return None
         return hi | lo, np.where(hi, self.clip, -self.clip)
 
-    def inputs(self, y, take=None):
-        """The port values at signals y (``take(idx)`` picks signals; default y[..., idx])."""
-        if take is None:
-            return [y[..., r] if r.dtype.kind == "i" else y @ r for r in self._readers]
-        return [take(r) if r.dtype.kind == "i" else y @ r for r in self._readers]
+    def inputs(self, y):
+        """The port values at signals y (..., n_signals)."""
+        return [y[..., r] if r.dtype.kind == "i" else y @ r for r in self._readers]
 
-    def raw(self, y, take):
-        return self.law(*self.inputs(y, take))
-
-    def evaluate(self, y, aux, circ, batched):
-        """Write the outputs into y and the raw (unclipped) outputs into aux."""
-        take = (lambda i: y[..., i]) if batched else y.__getitem__
-        raw = self.raw(y, take)
-        at = (Ellipsis, self.idx) if batched else self.idx
-        aux[at] = raw
+    def evaluate(self, y, aux, circ):
+        """Write the outputs into y and the raw (unclipped) outputs into aux, at one state:
+        the level-by-level evaluation, the reference the condensed one (circuit.Regime)
+        is tested against."""
+        raw = self.law(*self.inputs(y))
+        aux[self.idx] = raw
         if self.clip > 0:
-            bits = circ.bits          # (n_surf,) or, in a sweep's batch, (variants, n_surf)
-            raw = np.where(bits[..., self.hi], self.clip,
-                           np.where(~bits[..., self.lo], -self.clip, raw))
-        y[at] = raw
+            bits = circ.bits
+            raw = np.where(bits[self.hi], self.clip, np.where(~bits[self.lo], -self.clip, raw))
+        y[self.idx] = raw
 
     def margins(self, y, sqrt=True):
         """(values, margins) of the domain checks at signals y, each (..., n_elements),
