@@ -511,6 +511,51 @@ def test_ctrl_c_swallowed_by_a_callback_is_delivered_again(monkeypatch, capsys):
     assert capsys.readouterr().err == ""
 
 
+def test_start_up_stderr_is_dropped_when_a_ctrl_c_interrupts_it(capsys):
+    """A C extension interrupted while it imports printed the interrupt's traceback
+    itself (1 in 1,200 interrupted start-ups); start-up output is held, dropped when the
+    start-up is interrupted and written out when it completes."""
+    from eai680.tools import cli as cli_mod
+
+    def interrupted():
+        print("Traceback (most recent call last): ...", file=sys.stderr)
+        raise KeyboardInterrupt
+
+    def fine():
+        print("a warning", file=sys.stderr)
+        return "parser"
+
+    with pytest.raises(KeyboardInterrupt):
+        cli_mod._held_stderr(interrupted)
+    assert capsys.readouterr().err == ""
+    assert cli_mod._held_stderr(fine) == "parser"
+    assert capsys.readouterr().err == "a warning\n"
+
+
+def test_ctrl_c_while_the_handler_is_taken_away_exits_130(monkeypatch):
+    """A SIGINT landing in main's finally, after the command ran and before Python's own
+    handler is back, raised KeyboardInterrupt out of main: a traceback (the window is a
+    few bytecodes; here the restoring call itself is interrupted)."""
+    import signal as real
+
+    from eai680.tools import cli as cli_mod
+
+    class Signals:
+        SIGINT = real.SIGINT
+        calls = 0
+
+        def signal(self, signum, handler):
+            self.calls += 1
+            if self.calls == 2:              # taking our handler away again
+                raise KeyboardInterrupt
+            return real.getsignal(signum)
+
+    stub = Signals()
+    monkeypatch.setattr(cli_mod, "signal", stub)
+    monkeypatch.setattr(cli_mod, "_main", lambda argv: 0)
+    assert cli_mod.main(["check"]) == cli_mod.EXIT_INTERRUPTED and stub.calls == 2
+
+
 @pytest.mark.parametrize("wrapped", [
     ImportError('PyCapsule_Import could not import module "datetime"'),
     RuntimeError("Error calling __set_name__ on 'Field' instance 'names' in 'Expr'")])

@@ -41,7 +41,15 @@ def main(argv=None) -> int:
     is known for the interrupt it is. Landing inside a callback whose exceptions Python
     only reports (importlib's module-lock weakref callback) it would be printed as
     "Exception ignored" and lost, the command going on: such an interrupt is delivered
-    again to the main flow."""
+    again to the main flow. One landing while the handler is put in place or taken away
+    again (before or after the command ran) is caught here."""
+    try:
+        return _interruptible(argv)
+    except KeyboardInterrupt:
+        return EXIT_INTERRUPTED
+
+
+def _interruptible(argv) -> int:
     import _thread
 
     seen, previous, report_unraisable = [], None, sys.unraisablehook
@@ -57,7 +65,7 @@ def main(argv=None) -> int:
         else:
             report_unraisable(unraisable)
 
-    try:                        # first: a Ctrl-C before the handler is in place is caught too
+    try:
         try:
             previous = signal.signal(signal.SIGINT, on_sigint)
         except ValueError:      # not the main thread: leave the handler alone
@@ -77,10 +85,27 @@ def main(argv=None) -> int:
             sys.unraisablehook = report_unraisable
 
 
+def _held_stderr(build):
+    """build() (the parser: the subcommands and numpy imported) with sys.stderr held. A
+    C extension that a Ctrl-C interrupts while it imports can print the interrupt's
+    traceback itself before the KeyboardInterrupt reaches main (seen once in 1,200
+    interrupted start-ups): what was held is dropped when build() raises, and written
+    out once it returns."""
+    import io
+    real, held = sys.stderr, io.StringIO()
+    sys.stderr = held
+    try:
+        out = build()
+    finally:
+        sys.stderr = real
+    real.write(held.getvalue())
+    return out
+
+
 def _main(argv) -> int:
     from .common import EXIT_BAD_INPUT, guarded
 
-    ap = build_parser()
+    ap = _held_stderr(build_parser)
     try:
         args = ap.parse_args(argv)
     except SystemExit as exc:  # argparse already printed a one-line usage error
