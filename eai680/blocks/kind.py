@@ -173,8 +173,9 @@ class Group:
     reads the ports from the signals y (a pick where a port is one signal, a product
     with the port matrix otherwise); ``evaluate`` applies the law to them, level by
     level, the reference the circuit's condensed evaluation (circuit.py) is tested
-    against: that one reads the ports from its own condensed rows and calls the same law. With the machine's clip on, the
-    output is held at +-clip while the element's hi/lo surface bits say so.
+    against: that one reads the ports from its own condensed rows and calls the same
+    law. With the machine's clip on, the output is held at +-clip while the element's
+    hi/lo surface bits say so.
     """
 
     FAULT = ""   # message of a domain fault ("... {:.6g} ..."), for kinds with a domain

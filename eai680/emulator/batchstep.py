@@ -41,7 +41,7 @@ from . import dopri
 from .dopri import GROW_MAX, ORDER_EXP, SAFETY, SHRINK_MIN
 from .sliding import pushes_back_rows
 from .solver import (DIP_MIN_THETA, DIP_XTOL, EVENT_XTOL, GOLDEN, MAX_EVENT_CASCADE,
-                     MAX_STEP_SAMPLES, PEAK_ITERATIONS, RUNAWAY_MU, Lamps, Overload, RunResult,
+                     MAX_STEP_SAMPLES, PEAK_ITERATIONS, RUNAWAY_MU, Lamps, RunResult,
                      evaluation_order, over_steps, ran_away, simulate, too_few_steps, zeno)
 
 _AM = [np.array(a) for a in dopri.A]
@@ -566,7 +566,6 @@ class BatchStepper:
                     s = model.surfaces[k]
                     self.events[v].append((float(self.T[v]), s.owner, s.name,
                                            not bool(bits[j, k])))
-
                 was = bc.resetting(v)
                 bc.set_bits(v, bits[j] ^ flip[j])
                 now = bc.resetting(v)
@@ -834,20 +833,8 @@ class BatchStepper:
         return run
 
     def _result(self, v):
-        model, ts = self.bc.models[v], self.ts[v]
-        T_now = self.T[v]
-        L = self.lamps
-        for j in np.flatnonzero(L.over[v]):
-            forced = self.halted[v] is not None and self.names[self.amps[j]] == self.halted[v][0]
-            L.close((v, j), T_now, force=forced)
-        overloads = []
-        for j in np.flatnonzero(~np.isnan(L.first_T[v])):
-            el = model.elements[self.names[self.amps[j]]]
-            overloads.append(Overload(el.id, el.label.text if el.label else "",
-                                      float(L.first_T[v, j]), float(L.first_T[v, j] / ts),
-                                      float(self.peaks[v, self.amps[j]]),
-                                      float(L.time_over[v, j] / ts)))
-        overloads.sort(key=lambda o: o.first_T)
+        model = self.bc.models[v]
+        overloads = self.lamps.overloads(model, self.peaks[v], self.T[v], self.halted[v], v)
         stats = {"steps": int(self.steps[v]), "rejected": int(self.rejected[v]),
                  "events": int(self.n_events[v]), "dips": int(self.dips[v]),
                  "rhs_evaluations": int(self.nfev[v])}

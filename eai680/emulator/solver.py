@@ -479,6 +479,25 @@ class Lamps:
         """Open excursions that count already."""
         return self.over & (self.peak > self.thr_c)
 
+    def overloads(self, model, peaks, T, halted, v=None):
+        """The run's Overload list, by first T: the excursions still open at its end T
+        closed first (the one it halted on counts whatever its peak). ``peaks``: the
+        run's peak |y| per signal; ``v``: a sweep's variant (its row of every array)."""
+        row = (lambda a: a) if v is None else (lambda a: a[v])
+        amps, names, ts = model.amplifiers, model.signals, model.time_scale
+        for j in np.flatnonzero(row(self.over)):
+            forced = halted is not None and names[amps[j]] == halted[0]
+            self.close(j if v is None else (v, j), T, force=forced)
+        first, time_over = row(self.first_T), row(self.time_over)
+        out = []
+        for j in np.flatnonzero(~np.isnan(first)):
+            el = model.elements[names[amps[j]]]
+            out.append(Overload(el.id, el.label.text if el.label else "", float(first[j]),
+                                float(first[j] / ts), float(peaks[amps[j]]),
+                                float(time_over[j] / ts)))
+        out.sort(key=lambda o: o.first_T)
+        return out
+
 
 # ------------------------------------------------------------------- stepper
 class _Stepper:
@@ -1120,20 +1139,10 @@ class _Stepper:
                          "integrated here")
 
     def _result(self) -> RunResult:
-        model, ts, L = self.model, self.ts, self.lamps
-        for j in np.flatnonzero(L.over):
-            forced = self.halted is not None and self.names[self.amps[j]] == self.halted[0]
-            L.close(j, self.T, force=forced)
+        model = self.model
+        overloads = self.lamps.overloads(model, self.peaks, self.T, self.halted)
         if self.sliding is not None:
             self._end_slide()
-        overloads = []
-        for j in np.flatnonzero(~np.isnan(L.first_T)):
-            el = model.elements[self.names[self.amps[j]]]
-            overloads.append(Overload(el.id, el.label.text if el.label else "",
-                                      float(L.first_T[j]), float(L.first_T[j] / ts),
-                                      float(self.peaks[self.amps[j]]),
-                                      float(L.time_over[j] / ts)))
-        overloads.sort(key=lambda o: o.first_T)
         self.stats["rhs_evaluations"] = self.nfev
         return RunResult(model, None, None, self.peaks, overloads, self.events, self.stats,
                          self.halted, self.chatter, self.notes)
