@@ -22,6 +22,8 @@ class FnGroup(Group):
     """Function generators of one level: the latched segment of each, as one operation."""
 
     VARIANT = ("x_s", "y_s", "slope")
+    TAPE = (("mul", "t0", "gi", "u0"), ("sub", "t1", "t0", "x_s"), ("mul", "t2", "slope", "t1"),
+            ("add", "t3", "y_s", "t2"))
 
     def __init__(self, els, n_sig, machine):
         super().__init__(els, n_sig, machine)

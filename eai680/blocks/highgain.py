@@ -41,15 +41,12 @@ class _Forms(Group):
 
 class SqrtGroup(_Forms):
     FAULT = "square-root form with input {:.6g} MU (needs >= 0)"
+    TAPE = (("mul", "t0", "c", "u0"), ("max", "t1", "t0", 0.0), ("sqrt", "t2", "t1", None),
+            ("neg", "t3", "t2", None))
+    DOMAIN, DOMAIN_IS_SQRT = (0, "c", -1.0, -DOMAIN_TOL), True
 
     def law(self, s, out=None):
         return np.negative(np.sqrt(np.maximum(self.c * s, 0.0)), out=out)
-
-    def margins(self, y, sqrt=True):
-        if not sqrt:
-            return None
-        dom = self.c * self.inputs(y)[0]
-        return dom, -dom - DOMAIN_TOL
 
 
 class DivGroup(_Forms):
@@ -58,13 +55,12 @@ class DivGroup(_Forms):
     def ports(self):
         return super().ports() + [[[(e.divisor, 1.0)] for e in self.els]]
 
+    TAPE = (("mul", "t0", "c", "u0"), ("div", "t1", "t0", "u1"))
+    DOMAIN = (1, 1.0, 1.0, 0.0)
+
     def law(self, s, v, out=None):
         with np.errstate(divide="ignore", invalid="ignore"):
             return np.divide(self.c * s, v, out=out)
-
-    def margins(self, y, sqrt=True):
-        v = self.inputs(y)[1]
-        return v, v
 
 
 @dataclass(eq=False)

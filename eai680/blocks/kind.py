@@ -45,6 +45,9 @@ import numpy as np
 from .base import Label
 
 ONE = 0  # signal index of the +1 MU reference
+#: The operations a Group's TAPE may use: each the numpy function of its name.
+TAPE_OPS = {"mul": np.multiply, "add": np.add, "sub": np.subtract, "div": np.divide,
+            "max": np.maximum, "neg": np.negative, "sqrt": np.sqrt}
 
 
 @dataclass(eq=False)
@@ -184,6 +187,21 @@ class Group:
     #: A sweep's batch stacks these on a leading variant axis (emulator/batch.py); the
     #: evaluation below then broadcasts over that axis unchanged.
     VARIANT: ClassVar[tuple] = ()
+    #: The law once more as straight-line arithmetic, for the compiled fast path
+    #: (emulator/compiled.py), which knows these operations and no kind: steps
+    #: (op, result, a, b) over the ports "u0", "u1", ..., arrays of the group named by
+    #: their attribute (one value per element), float constants and temporaries "t0",
+    #: "t1", ...; the last step's result is the output. Each op (TAPE_OPS) is the numpy
+    #: function of its name applied elementwise, so the steps give the law's numbers bit
+    #: for bit (tests/test_compiled.py holds every kind to it).
+    TAPE: ClassVar[tuple] = ()
+    #: The domain check of kinds with one (FAULT): (port, scale, sign, offset): the
+    #: checked value is scale * the port's value and its margin sign * value + offset
+    #: (>= 0 is a fault); scale and offset are numbers or names of arrays of the group.
+    #: ``margins`` applies it, and so does the compiled fast path.
+    DOMAIN: ClassVar[tuple | None] = None
+    #: The domain is a square-root input's: machine setting sqrt_negative = 1 drops it.
+    DOMAIN_IS_SQRT: ClassVar[bool] = False
 
     def __init__(self, els, n_sig, machine):
         self.els = els
@@ -250,8 +268,27 @@ class Group:
 
     def margins(self, y, sqrt=True):
         """(values, margins) of the domain checks at signals y, each (..., n_elements),
-        or None for kinds without a domain; margin >= 0 is a fault."""
-        return None
+        or None for kinds without a domain (DOMAIN); margin >= 0 is a fault."""
+        if self.DOMAIN is None or (self.DOMAIN_IS_SQRT and not sqrt):
+            return None
+        port, scale, sign, offset = self.DOMAIN
+        value = self.number(scale) * self.inputs(y)[port]
+        return value, sign * value + self.number(offset)
+
+    def tape_law(self, *u):
+        """The law as its TAPE gives it (what the compiled path computes), in numpy."""
+        regs = {f"u{k}": v for k, v in enumerate(u)}
+        out = None
+        with np.errstate(all="ignore"):
+            for op, res, a, b in self.TAPE:
+                args = [regs[o] if isinstance(o, str) and o in regs else self.number(o)
+                        for o in (a, b) if o is not None]
+                out = regs[res] = TAPE_OPS[op](*args)
+        return out
+
+    def number(self, operand):
+        """A TAPE or DOMAIN operand that is a number or the name of an array of the group."""
+        return getattr(self, operand) if isinstance(operand, str) else operand
 
     def domain_margins(self, y, sqrt=True):
         """[(element id, FAULT, value, margin)] at one state y; margin >= 0 is a fault."""

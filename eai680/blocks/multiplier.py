@@ -12,6 +12,7 @@ from .pot import pot_feedback
 
 class MultiplierGroup(Group):
     VARIANT = ("c",)
+    TAPE = (("mul", "t0", "c", "u0"), ("mul", "t1", "t0", "u1"))
 
     def __init__(self, els, n_sig, machine):
         super().__init__(els, n_sig, machine)

@@ -231,6 +231,7 @@ class Regime:
 
     def __init__(self, circ, bits):
         self.bits = bits
+        self.compiled = None   # its program for the compiled fast path (compiled.py)
         self.opmask = np.array([el.operating(bits) for el in circ.m.integrators], dtype=float)
         self.ic_active = circ.resetting(bits)
         self._lin = None

@@ -106,6 +106,37 @@ def dp_step(deriv, x, f0, h, dx=None):
     return x1, K, out1, xi
 
 
+# The controller's and the stiffness test's rules on scalars, plain arithmetic: the
+# compiled fast path (compiled.py) compiles these very functions.
+def shrunk(h, err):
+    """The retry after a rejected step (a non-finite error shrinks the most)."""
+    if not math.isfinite(err):
+        return h * SHRINK_MIN
+    return h * max(SHRINK_MIN, SAFETY * err ** -ORDER_EXP)
+
+
+def grown(h, err):
+    """The next step after an accepted one."""
+    if err == 0:
+        return h * GROW_MAX
+    return h * min(GROW_MAX, max(SHRINK_MIN, SAFETY * err ** -ORDER_EXP))
+
+
+def too_small(h, T):
+    return h < UNDERFLOW * max(1.0, T)
+
+
+def stiff_count(stiff, nonstiff, h, dfdf, den):
+    """(stiff, nonstiff) after an accepted step: dfdf = |K6 - K5|^2, den = |x1 - x6|^2."""
+    if den > 0:
+        if h * h * dfdf > STIFF_HLAMB ** 2 * den:
+            return stiff + 1, 0
+        nonstiff += 1
+        if nonstiff == NONSTIFF_STEPS:
+            stiff = 0
+    return stiff, nonstiff
+
+
 class StepControl:
     """The step-size controller: the error norm, and the next step after each outcome."""
 
@@ -128,23 +159,9 @@ class StepControl:
         e = h * (E @ K) / (self.atol + self.rtol * np.maximum(np.abs(x), np.abs(x1)))
         return math.sqrt((e @ e) / len(e))     # (math.sqrt rounds as np.sqrt does)
 
-    @staticmethod
-    def rejected(h, err):
-        """The retry after a rejected step (a non-finite error shrinks the most)."""
-        if not np.isfinite(err):
-            return h * SHRINK_MIN
-        return h * max(SHRINK_MIN, SAFETY * err ** -ORDER_EXP)
-
-    @staticmethod
-    def accepted(h, err):
-        """The next step after an accepted one."""
-        if err == 0:
-            return h * GROW_MAX
-        return h * min(GROW_MAX, max(SHRINK_MIN, SAFETY * err ** -ORDER_EXP))
-
-    @staticmethod
-    def too_small(h, T):
-        return h < UNDERFLOW * max(1.0, T)
+    rejected = staticmethod(shrunk)     # (the rules above, on scalars)
+    accepted = staticmethod(grown)
+    too_small = staticmethod(too_small)
 
 
 class StiffnessTest:
@@ -156,15 +173,7 @@ class StiffnessTest:
     def update(self, h, K, x1, x6):
         """True once the step has been limited by stability (see STIFF_STEPS)."""
         dx, df = x1 - x6, K[6] - K[5]
-        den = dx @ dx
-        if den > 0:
-            if h * h * (df @ df) > STIFF_HLAMB ** 2 * den:
-                self.stiff += 1
-                self.nonstiff = 0
-            else:
-                self.nonstiff += 1
-                if self.nonstiff == NONSTIFF_STEPS:
-                    self.stiff = 0
+        self.stiff, self.nonstiff = stiff_count(self.stiff, self.nonstiff, h, df @ df, dx @ dx)
         return self.stiff >= STIFF_STEPS
 
 

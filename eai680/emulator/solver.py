@@ -251,20 +251,13 @@ class _Samples:
         return len(self.bT) - self.fill
 
     def due(self, T1, limit):
-        """Sample times up to T1 (at most ``limit`` of them), from the next one on: the
-        grid rows j * sample_T <= T1 (a prefix, counted in scalars), then the end row;
-        a list of floats (a step's one or two rows cost less so than as an array)."""
-        k, hi = self.k, min(self.rows, self.k + limit)
-        last = T1 * (1 + SAMPLE_RTOL) + _TINY
-        if k >= hi or self.time(k) > last:
-            return []
-        j = min(hi, self.n, int(last / self.dT) + 2)   # rows from here on are past T1
-        while j > k and (j - 1) * self.dT > last:
-            j -= 1
-        j = max(j, k)
-        dT = self.dT
+        """Sample times up to T1 (at most ``limit`` of them), from the next one on
+        (``due_rows``); a list of floats (a step's one or two rows cost less so than as
+        an array)."""
+        k, dT = self.k, self.dT
+        j, end = due_rows(k, min(self.rows, k + limit), self.n, dT, self.T_end, T1)
         Ts = [i * dT for i in range(k, j)]     # (a list of floats: the same products)
-        if hi > self.n and j == self.n and self.T_end <= last:
+        if end:
             Ts.append(self.T_end)
         return Ts
 
@@ -295,6 +288,21 @@ class _Samples:
             self.sink.write(self.bT[:self.fill], self.bY[:self.fill])
             self.bT = self.bY = None
             self.fill = 0
+
+
+def due_rows(k, hi, n, dT, T_end, T1):
+    """The sample rows due by T1, from row k on and below row hi (of n rows on the
+    k * dT grid, then the end row T_end): (j, end), the grid rows k .. j-1, counted in
+    scalars (i * dT <= T1 within SAMPLE_RTOL), and whether the end row follows them.
+    Scalars only: the compiled fast path (compiled.py) compiles this function."""
+    last = T1 * (1 + SAMPLE_RTOL) + _TINY
+    if k >= hi or (k * dT if k < n else T_end) > last:
+        return k, False
+    j = min(hi, n, int(last / dT) + 2)   # rows from here on are past T1
+    while j > k and (j - 1) * dT > last:
+        j -= 1
+    j = max(j, k)
+    return j, hi > n and j == n and T_end <= last
 
 
 def trace_rows(model, T_end=None) -> int:
@@ -1056,8 +1064,15 @@ class _Stepper:
         if refused:
             raise self.fault("solver", 0.0, refused)
         h = self.ctl.first(self.x, self.f0, T_end, self.model.sample_T)
+        from . import compiled           # (it compiles rules of this module)
+        fast = compiled.Fast(self) if compiled.available() and len(self.x) else None
+        self.fast = fast
         while self.T < T_end * (1 - END_RTOL) and self.halted is None:
             self._budget()
+            if fast is not None and not self.implicit and self.sliding is None:
+                h, why = fast.advance(self, h, T_end)
+                if why != 1:
+                    continue            # the end, or the budget's turn
             h = min(h, self.max_step, T_end - self.T)
             if self.implicit:
                 x1, K, out1, err = self._implicit_step(h)

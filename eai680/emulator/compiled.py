@@ -1,0 +1,521 @@
+"""The compiled fast path of a single run: quiet steps in one numba loop (optional).
+
+Most steps of a run are quiet: no surface comes near zero, no amplifier near its
+overload threshold, no sample needs more than writing. The stepper (solver.py) hands
+such a stretch to ``Fast.advance``: whole Dormand-Prince steps, their error control,
+the middle-and-end checks, the peaks and the sample rows, compiled by numba from this
+module (``_advance``), over the latched regime's condensed maps (``Program``). Before
+any step it cannot finish alone it stops, nothing of that step done, and the stepper
+takes that step itself, as it would have anyway. That is a step where:
+
+- a surface disagrees with its bit at the step's middle or end (``Circuit.crosses``);
+- an amplifier crosses the overload threshold there, an overloaded one peaks inside
+  the step (the golden search), or its excursion would start counting while halt is set;
+- an output is past RUNAWAY_MU or not finite, or a domain margin at a fault;
+- the stiffness test would flag the step, or a rejected step's retry would underflow;
+- the sample chunk has no room for the step's rows, or the end row is due;
+
+and at every PROGRESS_STEPS steps (the budget, the wall time and the progress call) and
+the end of the run. The stepper's own code then decides that step again. The rules it shares with the stepper are
+the stepper's own functions, compiled: the step-size controller and the stiffness test
+(dopri.py) and the sample schedule (solver.due_rows); the tableau is dopri's.
+
+The arithmetic is the stepper's, in loops: sums in entry order (as bincount sums), the
+nonlinear laws as their kinds' TAPE (blocks/kind.py), so the two paths differ only by
+the rounding of the sums the numpy path hands to BLAS (a dense map's product, a stage's
+weighted sum). tests/test_compiled.py holds every case of every shipped patch to the
+numpy path's traces within COMPARE_TOL.
+
+Which path runs: the compiled one wherever numba imports (``pip install -e '.[jit]'``),
+unless the environment sets EAI680_JIT=0; without numba the stepper is unchanged. The
+first run in a fresh environment compiles the loop (some seconds) and keeps it in
+numba's cache (CACHE_DIR, keyed by this module's and its rules' source).
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
+
+import numpy as np
+
+from ..blocks.kind import TAPE_OPS
+from . import dopri, solver
+
+JIT_ENV = "EAI680_JIT"     # "0": the numpy path even where numba is installed
+COMPARE_TOL = 1e-9         # MU: the two paths' traces agree this well (tests/test_compiled.py):
+                           # far inside the solver's own error (rtol 1e-6 of the state)
+OPS = {name: i for i, name in enumerate(TAPE_OPS)}   # the TAPE operations' codes
+_SOURCES = (__file__, dopri.__file__, solver.__file__)
+
+
+def _cache_dir():
+    """numba's cache, one per version of the sources the loop compiles (numba itself
+    looks only at the file a function is in, not at the files of what it calls)."""
+    digest = hashlib.sha256(b"".join(Path(f).read_bytes() for f in _SOURCES)).hexdigest()[:16]
+    root = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(root, "eai680", f"jit-{digest}")
+
+
+try:
+    import numba
+except ImportError:         # the default install: the numpy path
+    numba = None
+
+if numba is not None:
+    numba.config.CACHE_DIR = _cache_dir()
+
+    def _jit(f):
+        return numba.njit(cache=True, error_model="numpy", nogil=True)(f)
+else:
+    def _jit(f):
+        return f
+
+
+def available() -> bool:
+    """Whether runs take the compiled path (numba installed, EAI680_JIT not 0)."""
+    return numba is not None and os.environ.get(JIT_ENV, "1") != "0"
+
+
+# ------------------------------------------------------------------ programs
+def _csr(n_rows, entries):
+    """(row pointers, sources, coefficients) of (row, source, coefficient) arrays, the
+    entries of each row in their given order (the order bincount sums them in)."""
+    row, src, coef = (np.asarray(a) for a in entries)
+    order = np.argsort(row, kind="stable")
+    ptr = np.zeros(n_rows + 1, dtype=np.int64)
+    np.cumsum(np.bincount(row, minlength=n_rows), out=ptr[1:])
+    return ptr, src[order].astype(np.int64), coef[order].astype(float)
+
+
+def _concat(parts):
+    """One CSR of several, their rows one after another."""
+    ptrs, srcs, coefs = zip(*parts)
+    ptr, off = [np.zeros(1, dtype=np.int64)], 0
+    for p in ptrs:
+        ptr.append(p[1:] + off)
+        off += p[-1]
+    return (np.concatenate(ptr), np.concatenate(srcs).astype(np.int64),
+            np.concatenate(coefs).astype(float))
+
+
+def _tape(group, n, n_ports):
+    """(steps (op, result, a, b) over registers, its parameter columns, its output
+    register) of a group's TAPE: registers are its ports, then its parameters (arrays
+    of the group and constants, one column of n values each), then temporaries."""
+    regs = {f"u{k}": k for k in range(n_ports)}
+    params, steps = [], []
+    for op, res, a, b in group.TAPE:
+        operands = []
+        for o in (a, b):
+            if o is None:
+                operands.append(-1)
+                continue
+            key = o if isinstance(o, str) else ("const", float(o))
+            if key not in regs:
+                if isinstance(o, str) and o.startswith("t") and not hasattr(group, o):
+                    raise ValueError(f"{type(group).__name__}.TAPE reads {o} before setting it")
+                regs[key] = None          # (numbered below, after every parameter)
+                params.append((key, np.broadcast_to(
+                    np.asarray(group.number(o), dtype=float), (n,)).copy()))
+            operands.append(key)
+        steps.append((OPS[op], res, *operands))
+        regs.setdefault(res, None)
+    # number the registers: ports, parameters, temporaries
+    order = [f"u{k}" for k in range(n_ports)] + [k for k, _ in params]
+    order += [r for r in regs if r not in order]
+    at = {r: i for i, r in enumerate(order)}
+    code = [(op, at[res], -1 if a == -1 else at[a], -1 if b == -1 else at[b])
+            for op, res, a, b in steps]
+    return code, [v for _, v in params], at[group.TAPE[-1][1]], len(order)
+
+
+class Program:
+    """One latched regime's evaluation as flat arrays for ``_advance`` (``arrays``).
+
+    Levels (row0, rows, call0, calls): the port rows of the level (CSR over the base),
+    then its calls, each a group's TAPE over its elements (n, output base position,
+    first and count of tape steps, output register, first parameter value, first and
+    count of port offsets, parameters: registers are the ports, the parameters, then the
+    temporaries). F, D and Dop are CSR over the base, S the
+    surfaces over [y, aux, rd] signed by the bits (below zero disagrees), M the domain
+    margins over y (value = scale * row . y, margin = sign * value + offset)."""
+
+    def __init__(self, circ, check_sqrt):
+        reg, m = circ.reg, circ.m
+        n_sig, n_int = circ.n_sig, circ.n_int
+        levels, port_csr, calls, parts, tape, params = [], [], [], [], [], []
+        row0 = n_regs = 0
+        for (ports, known, group_calls), (n_ports, entries) in zip(reg.steps, reg.port_entries):
+            levels.append((row0, n_ports, len(calls), len(group_calls)))
+            port_csr.append(_csr(n_ports, entries))
+            for law, slices, _, _, out in group_calls:
+                g = law.__self__
+                n = out.stop - out.start
+                code, cols, out_reg, regs = _tape(g, n, len(slices))
+                calls.append((n, out.start, len(tape), len(code), out_reg,
+                              sum(len(c) for c in params), len(parts), len(slices), len(cols)))
+                parts += [row0 + s.start for s in slices]
+                tape += code
+                params += cols
+                n_regs = max(n_regs, regs)
+            row0 += n_ports
+        empty = (np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0))
+        P = _concat(port_csr) if port_csr else empty
+        F = _csr(n_sig, reg.f_entries)
+        D = _csr(n_int, reg.d_entries)
+        Dop = _csr(n_int, reg.dop_entries)
+        sign = np.where(reg.bits, 1.0, -1.0)
+        S = circ.S
+        S_csr = _csr(len(reg.bits), (S.row, S.src, S.coef * sign[S.row]))
+        rows, scale, msign, moff = [], [], [], []
+        for g in circ.domain_groups:
+            if g.DOMAIN is None or (g.DOMAIN_IS_SQRT and not check_sqrt):
+                continue
+            port, sc, sg, off = g.DOMAIN
+            rows += g.ports()[port]
+            n = len(g.els)
+            scale.append(np.broadcast_to(np.asarray(g.number(sc), dtype=float), (n,)))
+            msign.append(np.full(n, float(sg)))
+            moff.append(np.broadcast_to(np.asarray(g.number(off), dtype=float), (n,)))
+        M = _csr(len(rows), (np.repeat(np.arange(len(rows)), [len(r) for r in rows]),
+                             np.array([s for r in rows for s, _ in r], dtype=np.int64),
+                             np.array([c for r in rows for _, c in r], dtype=float)))
+        cat = (lambda a: np.concatenate(a).astype(float) if a else np.zeros(0))
+        self.arrays = (
+            np.array(levels, dtype=np.int64).reshape(-1, 4), *P,
+            np.array(calls, dtype=np.int64).reshape(-1, 9), np.array(parts, dtype=np.int64),
+            np.array(tape, dtype=np.int64).reshape(-1, 4), cat(params),
+            *F, *D, *Dop, np.asarray(reg.opmask, dtype=float),
+            np.asarray(reg.nl_sig, dtype=np.int64),
+            *S_csr, (sign * reg.off).astype(float),
+            *M, cat(scale), cat(msign), cat(moff),
+            np.array([n_sig, n_int, reg.n_base, max(row0, 1), max(n_regs, 1),
+                      reg.nl_at.start], dtype=np.int64))
+
+
+def program(circ, check_sqrt):
+    """The latched regime's Program (made once per regime, kept on it)."""
+    reg = circ.reg
+    prog = reg.compiled
+    if prog is None or prog[0] != check_sqrt:
+        prog = reg.compiled = (check_sqrt, Program(circ, check_sqrt).arrays)
+    return prog[1]
+
+
+# ------------------------------------------------------------------ the loop
+_grown, _shrunk, _too_small = _jit(dopri.grown), _jit(dopri.shrunk), _jit(dopri.too_small)
+_stiff_count, _due_rows = _jit(dopri.stiff_count), _jit(solver.due_rows)
+
+
+@_jit
+def _rows(ptr, src, coef, v, out, at):
+    """out[at + i] = the sum over row i's entries of coef * v[src], in entry order."""
+    for i in range(ptr.shape[0] - 1):
+        acc = 0.0
+        for k in range(ptr[i], ptr[i + 1]):
+            acc += coef[k] * v[src[k]]
+        out[at + i] = acc
+
+
+_MUL, _ADD, _SUB, _DIV, _MAX, _NEG, _SQRT = (OPS[k] for k in
+                                             ("mul", "add", "sub", "div", "max", "neg", "sqrt"))
+
+
+@_jit
+def _base(p, x, b, u, regs):
+    """The base values b at state x (Circuit.base): each level's ports, then its laws."""
+    lv, p_ptr, p_src, p_coef, calls, parts, tape, params = p[:8]
+    b[0] = 1.0
+    for i in range(x.shape[0]):
+        b[1 + i] = x[i]
+    for lvl in range(lv.shape[0]):
+        r0, nr, c0, nc = lv[lvl, 0], lv[lvl, 1], lv[lvl, 2], lv[lvl, 3]
+        for r in range(r0, r0 + nr):
+            acc = 0.0
+            for k in range(p_ptr[r], p_ptr[r + 1]):
+                acc += p_coef[k] * b[p_src[k]]
+            u[r] = acc
+        for c in range(c0, c0 + nc):
+            n, out0, t0, nt, out_reg, q0, pp0, npp, nq = calls[c]
+            for i in range(n):
+                for k in range(npp):
+                    regs[k] = u[parts[pp0 + k] + i]
+                for j in range(nq):
+                    regs[npp + j] = params[q0 + j * n + i]
+                for t in range(t0, t0 + nt):
+                    op, d, a, bb = tape[t, 0], tape[t, 1], tape[t, 2], tape[t, 3]
+                    va = regs[a]
+                    vb = regs[bb] if bb >= 0 else 0.0
+                    if op == _MUL:
+                        r = va * vb
+                    elif op == _ADD:
+                        r = va + vb
+                    elif op == _SUB:
+                        r = va - vb
+                    elif op == _DIV:
+                        r = va / vb
+                    elif op == _MAX:     # (numpy's maximum: a NaN on either side wins)
+                        r = va if (va >= vb or va != va) else vb
+                    elif op == _NEG:
+                        r = -va
+                    else:
+                        r = np.sqrt(va)
+                    regs[d] = r
+                b[out0 + i] = regs[out_reg]
+
+
+@_jit
+def _signals(p, b, ext, f):
+    """ext = [y, aux, rd] from the base b (Circuit.deriv), and f = rd * opmask."""
+    (F_ptr, F_src, F_coef, D_ptr, D_src, D_coef) = p[8:14]
+    opmask, nl_sig, sizes = p[17], p[18], p[-1]
+    n_sig, nl0 = sizes[0], sizes[5]
+    _rows(F_ptr, F_src, F_coef, b, ext, 0)
+    for i in range(nl_sig.shape[0]):
+        ext[n_sig + nl_sig[i]] = b[nl0 + i]
+    _rows(D_ptr, D_src, D_coef, b, ext, 2 * n_sig)
+    for i in range(f.shape[0]):
+        f[i] = ext[2 * n_sig + i] * opmask[i]
+
+
+@_jit
+def _dx(p, x, b, u, regs, out):
+    """The derivatives alone at state x (Circuit.dx): the base, then Dop."""
+    _base(p, x, b, u, regs)
+    _rows(p[14], p[15], p[16], b, out, 0)
+
+
+@_jit
+def _clear(p, ext, runaway):
+    """True when nothing at the point ext = [y, aux, rd] is the stepper's to decide: every
+    surface agrees with its bit (zero agrees with either), every output is finite and
+    below runaway, every domain margin is below zero (the stepper's tests, the same
+    comparisons)."""
+    S_ptr, S_src, S_coef, S_off = p[19], p[20], p[21], p[22]
+    M_ptr, M_src, M_coef, M_scale, M_sign, M_off = p[23:29]
+    n_sig = p[-1][0]
+    for s in range(S_ptr.shape[0] - 1):
+        acc = 0.0
+        for k in range(S_ptr[s], S_ptr[s + 1]):
+            acc += S_coef[k] * ext[S_src[k]]
+        if not acc + S_off[s] >= 0.0:
+            return False
+    for i in range(n_sig):
+        if not abs(ext[i]) <= runaway:
+            return False
+    for m in range(M_ptr.shape[0] - 1):
+        acc = 0.0
+        for k in range(M_ptr[m], M_ptr[m + 1]):
+            acc += M_coef[k] * ext[M_src[k]]
+        if not M_sign[m] * (M_scale[m] * acc) + M_off[m] < 0.0:
+            return False
+    return True
+
+
+@_jit
+def _advance(p, st, it, x, f0, y_prev, peaks, over, lpeak, thr_c, amps, bT, bY, oT, oY, tabs):
+    """Quiet steps from (st[0] = T, x, f0 = dx/dT, y_prev = y) until one is not quiet
+    (see the module docstring), in place: T, h (st[0], st[1]); steps, rejected, nfev,
+    stiffness counts, sample row and chunk fill (it[0..6]); x, f0, y_prev, peaks, the
+    open excursions' peaks (lpeak), the chunk (bT, bY) and, for the rows of the step that
+    filled it, the overflow (oT, oY: it[7] rows). Returns why it stopped: 0 the end, 1 a
+    step for the stepper, 2 the budget's turn (every PROGRESS_STEPS steps), 3 the chunk
+    is full."""
+    SR, E, PM, PD = tabs
+    T, h, T_end, max_step, rtol, atol, thr, dT, runaway, end_rtol, sample_rtol = st[:11]
+    steps, rejected, nfev, stiff, nonstiff, k, fill = it[:7]
+    events, max_steps, every, halt, n_grid, rows, stiff_steps = it[8:15]
+    sizes = p[-1]
+    n_sig, n = sizes[0], sizes[1]
+    b, u, regs = np.empty(sizes[2]), np.empty(sizes[3]), np.empty(sizes[4])
+    K = np.empty((7, n))
+    xi, x1, xm, xr = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    n_ext = 2 * n_sig + n
+    ext_m, ext_1 = np.zeros(n_ext), np.zeros(n_ext)
+    f1, w = np.empty(n), np.empty(7)
+    room = bT.shape[0] - fill
+    n_amp = amps.shape[0]
+    why, first = 0, True
+    while T < T_end * (1 - end_rtol):
+        spent = steps + rejected + events
+        if not first and (spent > max_steps or spent % every == 0):
+            why = 2
+            break
+        first = False
+        h = min(h, max_step, T_end - T)
+        # ---- the Dormand-Prince step (dopri.dp_step)
+        for j in range(n):
+            K[0, j] = f0[j]
+        for i in range(1, 6):
+            for j in range(n):
+                acc = 0.0
+                for q in range(i):
+                    acc += (h * SR[i, q]) * K[q, j]
+                xi[j] = x[j] + acc
+            _dx(p, xi, b, u, regs, K[i])
+        for j in range(n):
+            acc = 0.0
+            for q in range(6):
+                acc += (h * SR[6, q]) * K[q, j]
+            x1[j] = x[j] + acc
+        _base(p, x1, b, u, regs)
+        _signals(p, b, ext_1, f1)
+        for j in range(n):
+            K[6, j] = f1[j]
+        # ---- its error (dopri.StepControl.error)
+        ss = 0.0
+        for j in range(n):
+            acc = 0.0
+            for q in range(7):
+                acc += E[q] * K[q, j]
+            e = h * acc / (atol + rtol * max(abs(x[j]), abs(x1[j])))
+            ss += e * e
+        err = np.sqrt(ss / n)
+        if not err <= 1.0:
+            h_retry = _shrunk(h, err)
+            if _too_small(h_retry, T):
+                why = 14
+                break
+            rejected += 1
+            nfev += 6
+            h = h_retry
+            continue
+        # ---- the stiffness test (dopri.StiffnessTest)
+        dd = ff = 0.0
+        for j in range(n):
+            dd += (x1[j] - xi[j]) ** 2
+            ff += (K[6, j] - K[5, j]) ** 2
+        s2, ns2 = _stiff_count(stiff, nonstiff, h, ff, dd)
+        if s2 >= stiff_steps:
+            why = 13
+            break
+        # ---- the middle (dopri.dense_mid) and the checks at both points
+        for j in range(n):
+            acc = 0.0
+            for q in range(7):
+                acc += K[q, j] * PM[q]
+            xm[j] = x[j] + h * acc
+        _base(p, xm, b, u, regs)
+        _signals(p, b, ext_m, w[:0])
+        if not (_clear(p, ext_m, runaway) and _clear(p, ext_1, runaway)):
+            why = 10
+            break
+        quiet = True
+        for a in range(n_amp):
+            s = amps[a]
+            bm, c = abs(ext_m[s]), abs(ext_1[s])
+            if over[a]:
+                if bm <= thr or c <= thr or (bm > abs(y_prev[s]) and bm >= c):
+                    quiet = False
+                elif halt and max(lpeak[a], bm, c) > thr_c[a]:
+                    quiet = False
+            elif bm > thr or c > thr:
+                quiet = False
+        if not quiet:
+            why = 11
+            break
+        # ---- the sample rows due (solver._Samples.due, ._samples)
+        T1 = T + h
+        j_end, end_row = _due_rows(k, rows, n_grid, dT, T_end, T1)
+        cnt = j_end - k
+        if end_row or cnt - room > oT.shape[0]:
+            why = 12
+            break
+        # ---- nothing to hand back: the step is taken
+        nfev += 7
+        for a in range(n_amp):
+            if over[a]:
+                s = amps[a]
+                lpeak[a] = max(lpeak[a], abs(ext_m[s]), abs(ext_1[s]))
+        for i in range(n_sig):
+            peaks[i] = max(peaks[i], abs(ext_m[i]), abs(ext_1[i]))
+        if cnt:
+            inner = cnt - (1 if abs((j_end - 1) * dT - T1) <= sample_rtol * max(1.0, T1) else 0)
+            n_over = max(0, cnt - room)
+            for r in range(cnt):
+                if r < cnt - n_over:
+                    row, Tr, Yr = fill + r, bT, bY
+                else:
+                    row, Tr, Yr = r - (cnt - n_over), oT, oY
+                Tr[row] = (k + r) * dT
+                if r < inner:
+                    th = ((k + r) * dT - T) / h
+                    for q in range(7):
+                        w[q] = PD[q, 0] * th + PD[q, 1] * th ** 2 + PD[q, 2] * th ** 3 \
+                            + PD[q, 3] * th ** 4
+                    for j in range(n):
+                        acc = 0.0
+                        for q in range(7):
+                            acc += K[q, j] * w[q]
+                        xr[j] = x[j] + h * acc
+                    _base(p, xr, b, u, regs)
+                    _rows(p[8], p[9], p[10], b, Yr[row], 0)
+                else:
+                    for i in range(n_sig):
+                        Yr[row, i] = ext_1[i]
+                for i in range(n_sig):
+                    peaks[i] = max(peaks[i], abs(Yr[row, i]))
+            fill += cnt - n_over
+            k += cnt - n_over
+            room -= cnt - n_over
+            if room == 0:           # (the stepper hands the chunk over, then the overflow)
+                it[7] = n_over
+                why = 3
+        h = _grown(h, err)
+        T = T1
+        for j in range(n):
+            x[j] = x1[j]
+            f0[j] = K[6, j]
+        for i in range(n_sig):
+            y_prev[i] = ext_1[i]
+        steps += 1
+        stiff, nonstiff = s2, ns2
+        if why == 3:
+            break
+    st[0], st[1] = T, h
+    it[0], it[1], it[2], it[3], it[4], it[5], it[6] = steps, rejected, nfev, stiff, nonstiff, k, fill
+    return why
+
+
+class Fast:
+    """The compiled path of one run: ``advance`` takes a _Stepper's quiet steps."""
+
+    def __init__(self, stepper):
+        self.tabs = tuple(np.ascontiguousarray(a, dtype=float) for a in
+                          (dopri._STAGE_ROWS, dopri.E, dopri._P_MID, dopri.P))
+        self.thr_c = np.ascontiguousarray(stepper.lamps.thr_c, dtype=float)
+        self.amps = np.ascontiguousarray(stepper.amps, dtype=np.int64)
+        self.none_T, self.none_Y = np.zeros(0), np.zeros((0, stepper.model.n_sig))
+        # a step's rows beyond a full chunk (a step spans at most max_step of them)
+        n_over = int(stepper.max_step / stepper.model.sample_T) + 2
+        self.oT, self.oY = np.empty(n_over), np.empty((n_over, stepper.model.n_sig))
+        self.calls = self.steps = 0     # (how often it was asked, how many steps it took)
+        self.why = {}
+
+    def advance(self, sp, h, T_end):
+        """Take the stepper sp's quiet steps from its state on, trying h first; returns
+        (the step to try next, why it stopped: 0 the end, 1 a step for the stepper,
+        2 the budget's turn)."""
+        s, L, stats, ctl = sp.samples, sp.lamps, sp.stats, sp.ctl
+        room = s.room()
+        bT, bY = (s.bT, s.bY) if room else (self.none_T, self.none_Y)
+        st = np.array([sp.T, h, T_end, sp.max_step, ctl.rtol, ctl.atol, L.thr, s.dT, solver.RUNAWAY_MU, solver.END_RTOL, solver.SAMPLE_RTOL])
+        it = np.array([stats["steps"], stats["rejected"], sp.nfev, sp.stiff.stiff,
+                       sp.stiff.nonstiff, s.k, s.fill, 0, stats["events"], sp.max_steps,
+                       solver.PROGRESS_STEPS, int(sp.halt), s.n, s.rows, dopri.STIFF_STEPS],
+                      dtype=np.int64)
+        x, f0, y = sp.x.copy(), sp.f0.copy(), sp.y_prev.copy()
+        why = _advance(program(sp.circ, sp.check_sqrt), st, it, x, f0, y, sp.peaks, L.over,
+                       L.peak, self.thr_c, self.amps, bT, bY, self.oT, self.oY, self.tabs)
+        self.calls += 1
+        self.why[why] = self.why.get(why, 0) + 1
+        why = 1 if why >= 10 else why
+        self.steps += int(it[0]) - stats["steps"]
+        stats["steps"], stats["rejected"], sp.nfev = int(it[0]), int(it[1]), int(it[2])
+        sp.stiff.stiff, sp.stiff.nonstiff, s.k, s.fill = (int(v) for v in it[3:7])
+        sp.T, sp.x, sp.f0, sp.y_prev = float(st[0]), x, f0, y
+        if why == 3:        # the chunk is full: hand it over, then the step's other rows
+            s.flush()
+            s.put(self.oT[:it[7]], self.oY[:it[7]])
+        return float(st[1]), int(why)
