@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -46,6 +47,11 @@ JIT_ENV = "EAI680_JIT"     # "0": the numpy path even where numba is installed
 COMPARE_TOL = 1e-9         # MU: the two paths' traces agree this well (tests/test_compiled.py):
                            # far inside the solver's own error (rtol 1e-6 of the state)
 OPS = {name: i for i, name in enumerate(TAPE_OPS)}   # the TAPE operations' codes
+# why the loop stopped (``_advance``'s return): the end, the budget's turn, a full chunk,
+# or a step handed back to the stepper, by its cause (the counts are Fast.why's)
+END, BUDGET, CHUNK = 0, 2, 3
+HANDED_BACK = {10: "a surface, a fault or a domain", 11: "an overload threshold or peak",
+               12: "the end row", 13: "the stiffness test", 14: "a retry too small"}
 _SOURCES = (__file__, dopri.__file__, solver.__file__)
 
 
@@ -65,10 +71,10 @@ except ImportError:         # the default install: the numpy path
 if numba is not None:
     numba.config.CACHE_DIR = _cache_dir()
 
-    def _jit(f):
-        return numba.njit(cache=True, error_model="numpy", nogil=True)(f)
+    def _jit(f, inline="never"):
+        return numba.njit(cache=True, error_model="numpy", nogil=True, inline=inline)(f)
 else:
-    def _jit(f):
+    def _jit(f, inline="never"):
         return f
 
 
@@ -208,7 +214,7 @@ _grown, _shrunk, _too_small = _jit(dopri.grown), _jit(dopri.shrunk), _jit(dopri.
 _stiff_count, _due_rows = _jit(dopri.stiff_count), _jit(solver.due_rows)
 
 
-@_jit
+@partial(_jit, inline="always")
 def _rows(ptr, src, coef, v, out, at):
     """out[at + i] = the sum over row i's entries of coef * v[src], in entry order."""
     for i in range(ptr.shape[0] - 1):
@@ -222,7 +228,7 @@ _MUL, _ADD, _SUB, _DIV, _MAX, _NEG, _SQRT = (OPS[k] for k in
                                              ("mul", "add", "sub", "div", "max", "neg", "sqrt"))
 
 
-@_jit
+@partial(_jit, inline="always")
 def _base(p, x, b, u, regs):
     """The base values b at state x (Circuit.base): each level's ports, then its laws."""
     lv, p_ptr, p_src, p_coef, calls, parts, tape, params = p[:8]
@@ -265,7 +271,7 @@ def _base(p, x, b, u, regs):
                 b[out0 + i] = regs[out_reg]
 
 
-@_jit
+@partial(_jit, inline="always")
 def _signals(p, b, ext, f):
     """ext = [y, aux, rd] from the base b (Circuit.deriv), and f = rd * opmask."""
     (F_ptr, F_src, F_coef, D_ptr, D_src, D_coef) = p[8:14]
@@ -279,14 +285,14 @@ def _signals(p, b, ext, f):
         f[i] = ext[2 * n_sig + i] * opmask[i]
 
 
-@_jit
+@partial(_jit, inline="always")
 def _dx(p, x, b, u, regs, out):
     """The derivatives alone at state x (Circuit.dx): the base, then Dop."""
     _base(p, x, b, u, regs)
     _rows(p[14], p[15], p[16], b, out, 0)
 
 
-@_jit
+@partial(_jit, inline="always")
 def _clear(p, ext, runaway):
     """True when nothing at the point ext = [y, aux, rd] is the stepper's to decide: every
     surface agrees with its bit (zero agrees with either), every output is finite and
@@ -319,9 +325,9 @@ def _advance(p, st, it, x, f0, y_prev, peaks, over, lpeak, thr_c, amps, bT, bY, 
     (see the module docstring), in place: T, h (st[0], st[1]); steps, rejected, nfev,
     stiffness counts, sample row and chunk fill (it[0..6]); x, f0, y_prev, peaks, the
     open excursions' peaks (lpeak), the chunk (bT, bY) and, for the rows of the step that
-    filled it, the overflow (oT, oY: it[7] rows). Returns why it stopped: 0 the end, 1 a
-    step for the stepper, 2 the budget's turn (every PROGRESS_STEPS steps), 3 the chunk
-    is full."""
+    filled it, the overflow (oT, oY: it[7] rows). Returns why it stopped: END, BUDGET
+    (every PROGRESS_STEPS steps: the stepper's checks), CHUNK (the chunk
+    is full; 10 and up, a step for the stepper (HANDED_BACK)."""
     SR, E, PM, PD = tabs
     T, h, T_end, max_step, rtol, atol, thr, dT, runaway, end_rtol, sample_rtol = st[:11]
     steps, rejected, nfev, stiff, nonstiff, k, fill = it[:7]
@@ -336,11 +342,11 @@ def _advance(p, st, it, x, f0, y_prev, peaks, over, lpeak, thr_c, amps, bT, bY, 
     f1, w = np.empty(n), np.empty(7)
     room = bT.shape[0] - fill
     n_amp = amps.shape[0]
-    why, first = 0, True
+    why, first = END, True
     while T < T_end * (1 - end_rtol):
         spent = steps + rejected + events
         if not first and (spent > max_steps or spent % every == 0):
-            why = 2
+            why = BUDGET
             break
         first = False
         h = min(h, max_step, T_end - T)
@@ -461,7 +467,7 @@ def _advance(p, st, it, x, f0, y_prev, peaks, over, lpeak, thr_c, amps, bT, bY, 
             room -= cnt - n_over
             if room == 0:           # (the stepper hands the chunk over, then the overflow)
                 it[7] = n_over
-                why = 3
+                why = CHUNK
         h = _grown(h, err)
         T = T1
         for j in range(n):
@@ -471,7 +477,7 @@ def _advance(p, st, it, x, f0, y_prev, peaks, over, lpeak, thr_c, amps, bT, bY, 
             y_prev[i] = ext_1[i]
         steps += 1
         stiff, nonstiff = s2, ns2
-        if why == 3:
+        if why == CHUNK:
             break
     st[0], st[1] = T, h
     it[0], it[1], it[2], it[3], it[4], it[5], it[6] = steps, rejected, nfev, stiff, nonstiff, k, fill
@@ -491,12 +497,11 @@ class Fast:
         n_over = int(stepper.max_step / stepper.model.sample_T) + 2
         self.oT, self.oY = np.empty(n_over), np.empty((n_over, stepper.model.n_sig))
         self.calls = self.steps = 0     # (how often it was asked, how many steps it took)
-        self.why = {}
+        self.why = {}                   # why it stopped: how often
 
     def advance(self, sp, h, T_end):
         """Take the stepper sp's quiet steps from its state on, trying h first; returns
-        (the step to try next, why it stopped: 0 the end, 1 a step for the stepper,
-        2 the budget's turn)."""
+        (the step to try next, whether the stepper takes that step itself)."""
         s, L, stats, ctl = sp.samples, sp.lamps, sp.stats, sp.ctl
         room = s.room()
         bT, bY = (s.bT, s.bY) if room else (self.none_T, self.none_Y)
@@ -510,12 +515,11 @@ class Fast:
                        L.peak, self.thr_c, self.amps, bT, bY, self.oT, self.oY, self.tabs)
         self.calls += 1
         self.why[why] = self.why.get(why, 0) + 1
-        why = 1 if why >= 10 else why
         self.steps += int(it[0]) - stats["steps"]
         stats["steps"], stats["rejected"], sp.nfev = int(it[0]), int(it[1]), int(it[2])
         sp.stiff.stiff, sp.stiff.nonstiff, s.k, s.fill = (int(v) for v in it[3:7])
         sp.T, sp.x, sp.f0, sp.y_prev = float(st[0]), x, f0, y
-        if why == 3:        # the chunk is full: hand it over, then the step's other rows
+        if why == CHUNK:    # the chunk is full: hand it over, then the step's other rows
             s.flush()
             s.put(self.oT[:it[7]], self.oY[:it[7]])
-        return float(st[1]), int(why)
+        return float(st[1]), why in HANDED_BACK

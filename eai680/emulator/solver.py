@@ -1070,9 +1070,9 @@ class _Stepper:
         while self.T < T_end * (1 - END_RTOL) and self.halted is None:
             self._budget()
             if fast is not None and not self.implicit and self.sliding is None:
-                h, why = fast.advance(self, h, T_end)
-                if why != 1:
-                    continue            # the end, or the budget's turn
+                h, mine = fast.advance(self, h, T_end)
+                if not mine:
+                    continue            # the end, the budget's turn, or a chunk handed over
             h = min(h, self.max_step, T_end - self.T)
             if self.implicit:
                 x1, K, out1, err = self._implicit_step(h)
