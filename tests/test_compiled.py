@@ -38,7 +38,7 @@ TIME_TOL = 1e-9     # s of computer time: located instants (see the module docst
 SENSITIVE = {"noload-ramp", "step-noload"}
 SENSITIVE_TOL, SENSITIVE_TIME = 1e-5, 1e-3
 
-needs_numba = pytest.mark.skipif(compiled.numba is None, reason="numba not installed")
+needs_numba = pytest.mark.skipif(not compiled.available(), reason="numba not installed")
 
 
 def _cases():
@@ -269,6 +269,27 @@ def test_eai680_jit_0_takes_the_numpy_path(monkeypatch):
     assert made == []
 
 
+@needs_numba
+@pytest.mark.parametrize("loaded,wall,want", [(False, 0.0, False), (False, 0.31, True),
+                                              (True, 0.0, True)])
+def test_auto_loads_the_compiled_path_once_a_run_is_long(monkeypatch, loaded, wall, want):
+    """A short run does not pay for loading numba; a long one, or any once loaded, does."""
+    monkeypatch.delenv(compiled.JIT_ENV, raising=False)
+    monkeypatch.setattr(compiled, "_numba", object() if loaded else None)
+    assert compiled.wanted(wall) is want
+    monkeypatch.setenv(compiled.JIT_ENV, "1")
+    assert compiled.wanted(0.0)
+    monkeypatch.setenv(compiled.JIT_ENV, "0")
+    assert not compiled.wanted(10.0)
+
+
+def test_a_malformed_eai680_jit_is_an_error_not_a_default(monkeypatch):
+    from eai680.errors import UsageError
+    monkeypatch.setenv(compiled.JIT_ENV, "yes")
+    with pytest.raises(UsageError, match="EAI680_JIT='yes': expected one of auto, 0, 1"):
+        simulate(eai680.compile_patch(COPYING, case="appendix-c", until=0.02))
+
+
 def test_without_numba_runs_take_the_numpy_path(monkeypatch, tmp_path):
     """The default install (no numba) imports and runs: the same trace as EAI680_JIT=0."""
     code = (
@@ -277,7 +298,7 @@ def test_without_numba_runs_take_the_numpy_path(monkeypatch, tmp_path):
         "import numpy as np, eai680\n"
         "from eai680.emulator import compiled\n"
         "from eai680.emulator.solver import simulate\n"
-        "assert compiled.numba is None and not compiled.available()\n"
+        "assert not compiled.available()\n"
         f"m = eai680.compile_patch({COPYING!r}, case='appendix-c', until=0.05)\n"
         "np.save(sys.argv[1], simulate(m).Y)\n")
     out = tmp_path / "y.npy"

@@ -26,24 +26,33 @@ the rounding of the sums the numpy path hands to BLAS (a dense map's product, a 
 weighted sum). tests/test_compiled.py holds every case of every shipped patch to the
 numpy path's traces within COMPARE_TOL.
 
-Which path runs: the compiled one wherever numba imports (``pip install -e '.[jit]'``),
-unless the environment sets EAI680_JIT=0; without numba the stepper is unchanged. The
-first run in a fresh environment compiles the loop (some seconds) and keeps it in
-numba's cache (CACHE_DIR, keyed by this module's and its rules' source).
+Which path runs (``wanted``): without numba (``pip install -e '.[jit]'``) the numpy one.
+With it, by the environment's EAI680_JIT: 0 the numpy path, 1 the compiled one, auto
+(unset) the compiled one once it is loaded in the process, else from the moment a run
+has taken JIT_AFTER of wall time (loading costs about that, so a short run never pays
+it). The first load in a fresh environment compiles the loop (some seconds) and keeps
+it in numba's cache (``_cache_dir``, keyed by this module's and its rules' source).
 """
 from __future__ import annotations
 
 import hashlib
+import importlib.util
 import os
-from functools import partial
 from pathlib import Path
 
 import numpy as np
 
 from ..blocks.kind import TAPE_OPS
+from ..errors import UsageError
 from . import dopri, solver
 
-JIT_ENV = "EAI680_JIT"     # "0": the numpy path even where numba is installed
+JIT_ENV = "EAI680_JIT"     # which path: one of JIT_MODES
+JIT_MODES = ("auto", "0", "1")   # auto (unset): see ``wanted``; 0 the numpy path; 1 the
+                                 # compiled one from the first step
+JIT_AFTER = 0.3            # s: a run that takes this much wall time on the numpy path loads
+                           # the compiled one (auto): about what loading costs (measured:
+                           # importing numba 0.2 s, reading the cached loop 0.4 s, and 140 MB),
+                           # so a short run never pays it and a long one pays it once
 COMPARE_TOL = 1e-9         # MU: the two paths' traces agree this well (tests/test_compiled.py):
                            # far inside the solver's own error (rtol 1e-6 of the state)
 OPS = {name: i for i, name in enumerate(TAPE_OPS)}   # the TAPE operations' codes
@@ -63,24 +72,54 @@ def _cache_dir():
     return os.path.join(root, "eai680", f"jit-{digest}")
 
 
-try:
-    import numba
-except ImportError:         # the default install: the numpy path
-    numba = None
-
-if numba is not None:
-    numba.config.CACHE_DIR = _cache_dir()
-
-    def _jit(f, inline="never"):
-        return numba.njit(cache=True, error_model="numpy", nogil=True, inline=inline)(f)
-else:
-    def _jit(f, inline="never"):
-        return f
+_numba = None               # the numba module, once ``load`` has compiled the loop
 
 
 def available() -> bool:
-    """Whether runs take the compiled path (numba installed, EAI680_JIT not 0)."""
-    return numba is not None and os.environ.get(JIT_ENV, "1") != "0"
+    """Whether the compiled path may be taken: numba installed, EAI680_JIT not 0."""
+    if _mode() == "0":
+        return False
+    if _numba is not None:
+        return True
+    try:
+        return importlib.util.find_spec("numba") is not None
+    except (ImportError, ValueError):      # (a stand-in module without a spec)
+        return False
+
+
+def _mode():
+    mode = os.environ.get(JIT_ENV, "auto")
+    if mode not in JIT_MODES:
+        raise UsageError(f"environment variable {JIT_ENV}={mode!r}: expected one of "
+                         f"{', '.join(JIT_MODES)}")
+    return mode
+
+
+def loaded() -> bool:
+    return _numba is not None
+
+
+def wanted(wall) -> bool:
+    """Whether a run that has spent ``wall`` seconds so far takes the compiled path from
+    now on (JIT_MODES; auto: once loaded in this process, or after JIT_AFTER)."""
+    mode = _mode()
+    return mode != "0" and available() and (mode == "1" or loaded() or wall >= JIT_AFTER)
+
+
+def load():
+    """Import numba and compile the loop (or read it from numba's cache, CACHE_DIR)."""
+    global _numba
+    if _numba is not None:
+        return
+    import numba
+    before, numba.config.CACHE_DIR = numba.config.CACHE_DIR, _cache_dir()
+    try:    # (a dispatcher takes its cache's place when it is made: then put back)
+        g = globals()
+        for name in _COMPILED:
+            g[name] = numba.njit(cache=True, error_model="numpy", nogil=True)(g[name])
+    finally:
+        numba.config.CACHE_DIR = before
+    _numba = numba
 
 
 # ------------------------------------------------------------------ programs
@@ -210,11 +249,13 @@ def program(circ, check_sqrt):
 
 
 # ------------------------------------------------------------------ the loop
-_grown, _shrunk, _too_small = _jit(dopri.grown), _jit(dopri.shrunk), _jit(dopri.too_small)
-_stiff_count, _due_rows = _jit(dopri.stiff_count), _jit(solver.due_rows)
+# the rules it shares with the stepper; ``load`` compiles these and every function below
+_grown, _shrunk, _too_small = dopri.grown, dopri.shrunk, dopri.too_small
+_stiff_count, _due_rows = dopri.stiff_count, solver.due_rows
+_COMPILED = ("_grown", "_shrunk", "_too_small", "_stiff_count", "_due_rows", "_rows", "_base",
+             "_signals", "_dx", "_clear", "_advance")
 
 
-@partial(_jit, inline="always")
 def _rows(ptr, src, coef, v, out, at):
     """out[at + i] = the sum over row i's entries of coef * v[src], in entry order."""
     for i in range(ptr.shape[0] - 1):
@@ -228,7 +269,6 @@ _MUL, _ADD, _SUB, _DIV, _MAX, _NEG, _SQRT = (OPS[k] for k in
                                              ("mul", "add", "sub", "div", "max", "neg", "sqrt"))
 
 
-@partial(_jit, inline="always")
 def _base(p, x, b, u, regs):
     """The base values b at state x (Circuit.base): each level's ports, then its laws."""
     lv, p_ptr, p_src, p_coef, calls, parts, tape, params = p[:8]
@@ -271,7 +311,6 @@ def _base(p, x, b, u, regs):
                 b[out0 + i] = regs[out_reg]
 
 
-@partial(_jit, inline="always")
 def _signals(p, b, ext, f):
     """ext = [y, aux, rd] from the base b (Circuit.deriv), and f = rd * opmask."""
     (F_ptr, F_src, F_coef, D_ptr, D_src, D_coef) = p[8:14]
@@ -285,14 +324,12 @@ def _signals(p, b, ext, f):
         f[i] = ext[2 * n_sig + i] * opmask[i]
 
 
-@partial(_jit, inline="always")
 def _dx(p, x, b, u, regs, out):
     """The derivatives alone at state x (Circuit.dx): the base, then Dop."""
     _base(p, x, b, u, regs)
     _rows(p[14], p[15], p[16], b, out, 0)
 
 
-@partial(_jit, inline="always")
 def _clear(p, ext, runaway):
     """True when nothing at the point ext = [y, aux, rd] is the stepper's to decide: every
     surface agrees with its bit (zero agrees with either), every output is finite and
@@ -319,7 +356,6 @@ def _clear(p, ext, runaway):
     return True
 
 
-@_jit
 def _advance(p, st, it, x, f0, y_prev, peaks, over, lpeak, thr_c, amps, bT, bY, oT, oY, tabs):
     """Quiet steps from (st[0] = T, x, f0 = dx/dT, y_prev = y) until one is not quiet
     (see the module docstring), in place: T, h (st[0], st[1]); steps, rejected, nfev,
@@ -488,6 +524,7 @@ class Fast:
     """The compiled path of one run: ``advance`` takes a _Stepper's quiet steps."""
 
     def __init__(self, stepper):
+        load()
         self.tabs = tuple(np.ascontiguousarray(a, dtype=float) for a in
                           (dopri._STAGE_ROWS, dopri.E, dopri._P_MID, dopri.P))
         self.thr_c = np.ascontiguousarray(stepper.lamps.thr_c, dtype=float)

@@ -1065,10 +1065,11 @@ class _Stepper:
             raise self.fault("solver", 0.0, refused)
         h = self.ctl.first(self.x, self.f0, T_end, self.model.sample_T)
         from . import compiled           # (it compiles rules of this module)
-        fast = compiled.Fast(self) if compiled.available() and len(self.x) else None
-        self.fast = fast
+        fast = None
         while self.T < T_end * (1 - END_RTOL) and self.halted is None:
             self._budget()
+            if fast is None and len(self.x) and compiled.wanted(time.monotonic() - self.t0):
+                fast = compiled.Fast(self)
             if fast is not None and not self.implicit and self.sliding is None:
                 h, mine = fast.advance(self, h, T_end)
                 if not mine:
