@@ -50,7 +50,7 @@ sys.path.insert(0, ROOT)
 sys.path.insert(0, os.path.join(ROOT, "tests"))
 
 import eai680  # noqa: E402
-from eai680.emulator import report  # noqa: E402
+from eai680.emulator import compiled, report  # noqa: E402
 from eai680.emulator.api import Run  # noqa: E402
 from eai680.emulator.patchfile import parse_text  # noqa: E402
 from eai680.emulator.settings import DEFAULTS  # noqa: E402
@@ -69,6 +69,23 @@ OSC_ZETA, OSC_X0, OSC_UNTIL, OSC_SAMPLE = 0.1, 0.5, 10.0, 0.01
 NOLOAD_PAIRS = (("noload-ramp", None, "B-extension", 0.4), ("step-noload", None, "step-A", 0.2))
 MEMORY_UNTIL = 20.0
 SECTIONS = ("single", "writer", "sweep", "oscillators", "block-sims", "noload", "memory")
+
+
+PATH_NOTE = ""   # set once the compiled path is loaded
+
+
+class numpy_path:
+    """Within: runs take the numpy path (EAI680_JIT=0)."""
+
+    def __enter__(self):
+        self.before = os.environ.get(compiled.JIT_ENV)
+        os.environ[compiled.JIT_ENV] = "0"
+
+    def __exit__(self, *exc):
+        if self.before is None:
+            del os.environ[compiled.JIT_ENV]
+        else:
+            os.environ[compiled.JIT_ENV] = self.before
 
 
 def median_time(fn, repeat):
@@ -169,8 +186,16 @@ def bench_single(table, repeat, quick):
         t_run, res = median_time(lambda: simulate(m), repeat)
         err = range_error(Run(res).trace("P_L"), P_ref)
         emu[rtol] = (t_run, err)
-        table.add("appendix-c", f"emulator rtol {rtol:g}", t_run, res.stats["rhs_evaluations"],
-                  err, f"{res.stats['steps']} steps, {res.stats['events']} events")
+        table.add("appendix-c", f"emulator rtol {rtol:g}{PATH_NOTE}", t_run,
+                  res.stats["rhs_evaluations"], err,
+                  f"{res.stats['steps']} steps, {res.stats['events']} events")
+        if compiled.loaded():      # the same run on the numpy path, beside it
+            with numpy_path():
+                t_np, res_np = median_time(lambda: simulate(m), repeat)
+            err_np = range_error(Run(res_np).trace("P_L"), P_ref)
+            table.add("appendix-c", f"emulator rtol {rtol:g}, numpy path", t_np,
+                      res_np.stats["rhs_evaluations"], err_np,
+                      f"the compiled path {t_np / t_run:.1f}x faster")
     rhs = copying_rhs(p)
     for method in SCIPY_METHODS:
         runs = []
@@ -370,16 +395,31 @@ sys.exit(rc)
 
 
 def bench_memory(table, quick):
-    """Peak resident set (MB) of one CLI run in a child process, trace.csv written. The
-    child reads its own high-water mark: getrusage's figure for a child would include
-    the pages it shared with this (large) process between fork and exec."""
+    """Peak resident set (MB) of one CLI run in a child process, trace.csv written, on
+    the numpy path (the default install); with numba installed, also as the CLI then
+    runs it (EAI680_JIT unset: a run this long loads the compiled path) and, to show
+    that what numba adds does not grow with the run, as long again a tenth as long.
+    The child reads its own high-water mark: getrusage's figure for a child would
+    include the pages it shared with this (large) process between fork and exec."""
     until = 1.0 if quick else MEMORY_UNTIL
-    what = f"eai680 run copying_system.patch --until {until:g} --out DIR"
+    first = None
+    modes = [("0", until)] + ([("auto", until), ("1", until / 10)] if compiled.available()
+                              else [])
+    for mode, u in modes:
+        got = _memory_run(table, u, mode)
+        first = got if first is None else first
+    return first
+
+
+def _memory_run(table, until, mode):
+    what = (f"eai680 run copying_system.patch --until {until:g} --out DIR, EAI680_JIT={mode}"
+            + (" (numpy path)" if mode == "0" else ""))
+    env = dict(os.environ, EAI680_JIT=mode)
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         done = subprocess.run([sys.executable, "-c", MEASURE_PEAK, "run", PATCH, "--until",
                                str(until), "--out", os.path.join(tmp, "run")],
-                              capture_output=True, text=True)
+                              capture_output=True, text=True, env=env)
         wall = time.perf_counter() - t0
     last = done.stderr.strip().splitlines()[-1] if done.stderr.strip() else ""
     if done.returncode not in (0, 3) or not last.startswith("peak-kB"):   # 3: overloads
@@ -426,7 +466,8 @@ def add_targets(table, got):
         row(f"compile N={big} under 1 s", f"{osc[big][0] * 1e3:.0f} ms", osc[big][0] < 1.0)
     if got.get("memory") is not None:
         until, mb = got["memory"]
-        row(f"CLI run at --until {until:g} under 60 MB", f"{mb:.0f} MB", mb < 60)
+        row(f"CLI run at --until {until:g} under 60 MB (numpy path, the default install)",
+            f"{mb:.0f} MB", mb < 60)
 
 
 def collect(argv=None) -> Table:
@@ -446,6 +487,14 @@ def collect(argv=None) -> Table:
     sizes = [int(s) for s in args.sizes.split(",")] if not args.quick else [1, 2]
     repeat = 1 if args.quick else args.repeat
     table, got = Table(), {}
+    if compiled.available():    # every in-process run then takes the compiled path
+        t0 = time.perf_counter()
+        compiled.load()
+        global PATH_NOTE
+        PATH_NOTE = " (compiled)"
+        import numba
+        table.add("setup", f"compiled path: numba {numba.__version__} (EAI680_JIT=0 for "
+                  "the numpy path alone)", time.perf_counter() - t0, note="loading it")
     single = bench_single(table, repeat, args.quick) if "single" in only else None
     if single:
         got["lsoda"] = single["lsoda"]

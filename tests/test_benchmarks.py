@@ -16,13 +16,15 @@ import bench_peers  # noqa: E402
 def test_bench_peers_quick_runs_every_section():
     table = bench_peers.collect(["--quick", "--no-block-sims"])
     rows = {r[1]: r for r in table.rows}
-    sections = {r[0] for r in table.rows}
+    sections = {r[0] for r in table.rows} - {"setup"}   # (setup: the compiled path loaded)
     assert sections == {"appendix-c", "trace.csv", "sweep", "oscillators", "no load", "memory",
                         "targets"}
     assert rows["trace.csv of 101 rows x 81 columns, streamed writer"][5].endswith("identical")
     # the emulator at its default tolerance is within 1e-7 of P_L's range of the
     # tight reference (docs/ACCURACY.md: 1e-7 of full scale on every case)
-    assert float(rows["emulator rtol 1e-08"][4]) < 1e-7
+    assert float(rows[f"emulator rtol 1e-08{bench_peers.PATH_NOTE}"][4]) < 1e-7
+    if bench_peers.PATH_NOTE:    # the numpy path beside the compiled one, as accurate
+        assert float(rows["emulator rtol 1e-08, numpy path"][4]) < 1e-7
     for method in bench_peers.SCIPY_METHODS:
         assert float(rows[f"scipy {method} rtol 1e-08"][4]) < 1e-5
         assert rows[f"  emulator rtol 1e-08 / {method}, matched accuracy"][5]
@@ -33,8 +35,8 @@ def test_bench_peers_quick_runs_every_section():
     assert "x the single run" in rows["eai680.sweep, 4 variants, one batch"][5]
     assert "faster" in rows["loop of 4 scipy LSODA runs"][5]
     # the CLI run's peak memory is the child's own (tens of MB), not this process's
-    assert 10 < float(rows["eai680 run copying_system.patch --until 1 --out DIR"][5]
-                      .split()[2]) < 200
+    what = "eai680 run copying_system.patch --until 1 --out DIR, EAI680_JIT=0 (numpy path)"
+    assert 10 < float(rows[what][5].split()[2]) < 200
     # every target the sections measured is judged, met or not (bdsim and PathSim left out)
     targets = [r for r in table.rows if r[0] == "targets"]
     assert len(targets) == 8 and all(r[5].endswith((": met", ": NOT MET")) for r in targets)
@@ -42,7 +44,7 @@ def test_bench_peers_quick_runs_every_section():
 
 def test_bench_peers_only_runs_the_sections_asked_for():
     table = bench_peers.collect(["--quick", "--only", "noload"])
-    assert {r[0] for r in table.rows} == {"no load", "targets"}
+    assert {r[0] for r in table.rows} - {"setup"} == {"no load", "targets"}
     with pytest.raises(SystemExit):
         bench_peers.collect(["--only", "sweep"])     # the sweep is set against single
 
