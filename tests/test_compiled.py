@@ -154,7 +154,7 @@ def test_the_program_evaluates_as_the_circuit_in_every_regime_a_run_visits(case)
     seen = 0
     for circ in stepper.regimes.values():
         p = compiled.program(circ, True)
-        sizes = p[-1]
+        sizes = p[compiled.LAYOUT.index("sizes")]
         b, u, regs = np.empty(sizes[2]), np.empty(sizes[3]), np.empty(sizes[4])
         for _ in range(5):
             x = rng.normal(0, 0.5, n_int)

@@ -175,8 +175,20 @@ def _tape(group, n, n_ports):
     return code, [v for _, v in params], at[group.TAPE[-1][1]], len(order)
 
 
+# a Program's arrays, in this order (the loop reads them by these positions)
+LAYOUT = ("levels", "p_ptr", "p_src", "p_coef", "calls", "parts", "tape", "params",
+          "f_ptr", "f_src", "f_coef", "d_ptr", "d_src", "d_coef", "o_ptr", "o_src", "o_coef",
+          "opmask", "nl_sig", "s_ptr", "s_src", "s_coef", "s_off",
+          "m_ptr", "m_src", "m_coef", "m_scale", "m_sign", "m_off", "sizes")
+(_LEVELS, _P_PTR, _P_SRC, _P_COEF, _CALLS, _PARTS, _TAPE, _PARAMS,
+ _F_PTR, _F_SRC, _F_COEF, _D_PTR, _D_SRC, _D_COEF, _O_PTR, _O_SRC, _O_COEF,
+ _OPMASK, _NL_SIG, _S_PTR, _S_SRC, _S_COEF, _S_OFF,
+ _M_PTR, _M_SRC, _M_COEF, _M_SCALE, _M_SIGN, _M_OFF, _SIZES) = range(len(LAYOUT))
+
+
 class Program:
-    """One latched regime's evaluation as flat arrays for ``_advance`` (``arrays``).
+    """One latched regime's evaluation as flat arrays for ``_advance`` (``arrays``, in
+    the order LAYOUT names them).
 
     Levels (row0, rows, call0, calls): the port rows of the level (CSR over the base),
     then its calls, each a group's TAPE over its elements (n, output base position,
@@ -187,7 +199,7 @@ class Program:
     margins over y (value = scale * row . y, margin = sign * value + offset)."""
 
     def __init__(self, circ, check_sqrt):
-        reg, m = circ.reg, circ.m
+        reg = circ.reg
         n_sig, n_int = circ.n_sig, circ.n_int
         levels, port_csr, calls, parts, tape, params = [], [], [], [], [], []
         row0 = n_regs = 0
@@ -227,7 +239,7 @@ class Program:
                              np.array([s for r in rows for s, _ in r], dtype=np.int64),
                              np.array([c for r in rows for _, c in r], dtype=float)))
         cat = (lambda a: np.concatenate(a).astype(float) if a else np.zeros(0))
-        self.arrays = (
+        arrays = (
             np.array(levels, dtype=np.int64).reshape(-1, 4), *P,
             np.array(calls, dtype=np.int64).reshape(-1, 9), np.array(parts, dtype=np.int64),
             np.array(tape, dtype=np.int64).reshape(-1, 4), cat(params),
@@ -237,6 +249,8 @@ class Program:
             *M, cat(scale), cat(msign), cat(moff),
             np.array([n_sig, n_int, reg.n_base, max(row0, 1), max(n_regs, 1),
                       reg.nl_at.start], dtype=np.int64))
+        assert len(arrays) == len(LAYOUT)
+        self.arrays = arrays
 
 
 def program(circ, check_sqrt):
@@ -271,7 +285,8 @@ _MUL, _ADD, _SUB, _DIV, _MAX, _NEG, _SQRT = (OPS[k] for k in
 
 def _base(p, x, b, u, regs):
     """The base values b at state x (Circuit.base): each level's ports, then its laws."""
-    lv, p_ptr, p_src, p_coef, calls, parts, tape, params = p[:8]
+    lv, p_ptr, p_src, p_coef = p[_LEVELS], p[_P_PTR], p[_P_SRC], p[_P_COEF]
+    calls, parts, tape, params = p[_CALLS], p[_PARTS], p[_TAPE], p[_PARAMS]
     b[0] = 1.0
     for i in range(x.shape[0]):
         b[1 + i] = x[i]
@@ -313,8 +328,9 @@ def _base(p, x, b, u, regs):
 
 def _signals(p, b, ext, f):
     """ext = [y, aux, rd] from the base b (Circuit.deriv), and f = rd * opmask."""
-    (F_ptr, F_src, F_coef, D_ptr, D_src, D_coef) = p[8:14]
-    opmask, nl_sig, sizes = p[17], p[18], p[-1]
+    F_ptr, F_src, F_coef = p[_F_PTR], p[_F_SRC], p[_F_COEF]
+    D_ptr, D_src, D_coef = p[_D_PTR], p[_D_SRC], p[_D_COEF]
+    opmask, nl_sig, sizes = p[_OPMASK], p[_NL_SIG], p[_SIZES]
     n_sig, nl0 = sizes[0], sizes[5]
     _rows(F_ptr, F_src, F_coef, b, ext, 0)
     for i in range(nl_sig.shape[0]):
@@ -327,7 +343,7 @@ def _signals(p, b, ext, f):
 def _dx(p, x, b, u, regs, out):
     """The derivatives alone at state x (Circuit.dx): the base, then Dop."""
     _base(p, x, b, u, regs)
-    _rows(p[14], p[15], p[16], b, out, 0)
+    _rows(p[_O_PTR], p[_O_SRC], p[_O_COEF], b, out, 0)
 
 
 def _clear(p, ext, runaway):
@@ -335,9 +351,10 @@ def _clear(p, ext, runaway):
     surface agrees with its bit (zero agrees with either), every output is finite and
     below runaway, every domain margin is below zero (the stepper's tests, the same
     comparisons)."""
-    S_ptr, S_src, S_coef, S_off = p[19], p[20], p[21], p[22]
-    M_ptr, M_src, M_coef, M_scale, M_sign, M_off = p[23:29]
-    n_sig = p[-1][0]
+    S_ptr, S_src, S_coef, S_off = p[_S_PTR], p[_S_SRC], p[_S_COEF], p[_S_OFF]
+    M_ptr, M_src, M_coef = p[_M_PTR], p[_M_SRC], p[_M_COEF]
+    M_scale, M_sign, M_off = p[_M_SCALE], p[_M_SIGN], p[_M_OFF]
+    n_sig = p[_SIZES][0]
     for s in range(S_ptr.shape[0] - 1):
         acc = 0.0
         for k in range(S_ptr[s], S_ptr[s + 1]):
@@ -368,7 +385,7 @@ def _advance(p, st, it, x, f0, y_prev, peaks, over, lpeak, thr_c, amps, bT, bY, 
     T, h, T_end, max_step, rtol, atol, thr, dT, runaway, end_rtol, sample_rtol = st[:11]
     steps, rejected, nfev, stiff, nonstiff, k, fill = it[:7]
     events, max_steps, every, halt, n_grid, rows, stiff_steps = it[8:15]
-    sizes = p[-1]
+    sizes = p[_SIZES]
     n_sig, n = sizes[0], sizes[1]
     b, u, regs = np.empty(sizes[2]), np.empty(sizes[3]), np.empty(sizes[4])
     K = np.empty((7, n))
@@ -492,7 +509,7 @@ def _advance(p, st, it, x, f0, y_prev, peaks, over, lpeak, thr_c, amps, bT, bY, 
                             acc += K[q, j] * w[q]
                         xr[j] = x[j] + h * acc
                     _base(p, xr, b, u, regs)
-                    _rows(p[8], p[9], p[10], b, Yr[row], 0)
+                    _rows(p[_F_PTR], p[_F_SRC], p[_F_COEF], b, Yr[row], 0)
                 else:
                     for i in range(n_sig):
                         Yr[row, i] = ext_1[i]
