@@ -637,22 +637,36 @@ class _Stepper:
         ``_overloads`` no crossing to locate, no excursion to extend and nothing to halt on."""
         return not self.lamps.over.any() and not top[self.amps].max(initial=0.0) > self.lamps.thr
 
-    def _step_peaks(self, x, h, K, theta_end, A_amps):
+    def _step_outputs(self, x, h, K):
+        """y at fraction theta of the step (x, h, K), each theta evaluated once: the
+        searches of one step for several amplifiers share their points (amplifiers whose
+        |y| agree, copies of one variable crossing the threshold together, make the very
+        same search, so all but the first cost nothing). The stepper's latched circuit
+        does not change while a step's peaks and crossings are searched."""
+        ys = {}
+
+        def at(theta):
+            y = ys.get(theta)
+            if y is None:
+                y = ys[theta] = self.outputs(dense(x, h, K, theta))
+            return y
+        return at
+
+    def _step_peaks(self, y_at, theta_end, A_amps):
         """|y| of the amplifiers at the middle, with the peak of any overloaded amplifier
-        that peaks inside this step located (golden section). A_amps: the amplifiers' |y|
-        at the middle and the end (2 x n_amplifiers)."""
+        that peaks inside this step located (golden section; y_at: ``_step_outputs``).
+        A_amps: the amplifiers' |y| at the middle and the end (2 x n_amplifiers)."""
         amps = self.amps
         a, b, c = np.abs(self.y_prev[amps]), A_amps[0].copy(), A_amps[1]
         for j in np.flatnonzero((b > a) & (b >= c) & (b > self.lamps.thr)):
             sj = amps[j]
-            b[j] = max(b[j], _golden_max(
-                lambda t, sj=sj: abs(self.outputs(dense(x, h, K, t))[sj]), 0.0, theta_end))
+            b[j] = max(b[j], _golden_max(lambda t, sj=sj: abs(y_at(t)[sj]), 0.0, theta_end))
             self.peaks[sj] = max(self.peaks[sj], b[j])
         return b
 
-    def _overloads(self, x, h, K, thetas, A, A_amps, mid_peak):
+    def _overloads(self, h, y_at, thetas, A, A_amps, mid_peak):
         """Track threshold crossings over the sub-intervals (A: |y| at their ends, A_amps
-        its amplifiers' columns); return the halt theta or None."""
+        its amplifiers' columns; y_at: ``_step_outputs``); return the halt theta or None."""
         amps, L = self.amps, self.lamps
         prev_t = 0.0
         starts = {}
@@ -664,7 +678,7 @@ class _Stepper:
                 sj = amps[j]
 
                 def fun(u, a0=prev_t, b0=th, sj=sj):
-                    return abs(self.outputs(dense(x, h, K, a0 + u * (b0 - a0)))[sj]) - L.thr
+                    return abs(y_at(a0 + u * (b0 - a0))[sj]) - L.thr
 
                 tc = prev_t + _locate(fun, bool(L.over[j])) * (th - prev_t)
                 if now[j]:
@@ -1037,8 +1051,9 @@ class _Stepper:
             halt_theta = None
         else:
             A_amps = A[:, self.amps]
-            mid_peak = self._step_peaks(x, h, K, theta_end, A_amps)
-            halt_theta = self._overloads(x, h, K, (tm, theta_end), A, A_amps, mid_peak)
+            y_at = self._step_outputs(x, h, K)
+            mid_peak = self._step_peaks(y_at, theta_end, A_amps)
+            halt_theta = self._overloads(h, y_at, (tm, theta_end), A, A_amps, mid_peak)
         if halt_theta is not None:
             Tc = T + halt_theta * h
             xh = dense(x, h, K, halt_theta)
