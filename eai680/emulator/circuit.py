@@ -23,7 +23,7 @@ Arrays use the last axis for signals, so a leading batch axis is possible for th
 """
 from __future__ import annotations
 
-from itertools import chain
+import copy
 from operator import itemgetter
 
 import numpy as np
@@ -198,12 +198,16 @@ def _over(row, sub):
 
 
 def _entries(rows):
-    """(row, source, coefficient) arrays of rows given as {source: coefficient} dicts."""
-    lens = np.fromiter(map(len, rows), dtype=int, count=len(rows))
-    n = int(lens.sum())
-    return (np.repeat(np.arange(len(rows)), lens),
-            np.fromiter(chain.from_iterable(rows), dtype=int, count=n),
-            np.fromiter(chain.from_iterable(r.values() for r in rows), dtype=float, count=n))
+    """(row, source, coefficient) arrays of rows given as {source: coefficient} dicts.
+    (One loop filling three lists: the fewest Python operations per entry, which is what
+    a regime's condensation costs.)"""
+    at, src, coef = [], [], []
+    for i, r in enumerate(rows):
+        for s, c in r.items():
+            at.append(i)
+            src.append(s)
+            coef.append(c)
+    return np.array(at, dtype=int), np.array(src, dtype=int), np.array(coef, dtype=float)
 
 
 def _product(lmap):
@@ -286,18 +290,18 @@ class Regime:
         # the offset negates the sums exactly, so the sign test is the one of the values
         # themselves (``crosses``)
         sign = np.where(bits, 1.0, -1.0)
-        S, ns, n_ext = circ.S, len(bits), 2 * circ.n_sig + circ.n_int
+        S = circ.S
         coef = S.coef * sign[S.row]
-        self.S_pair = Rows(2 * ns, (np.concatenate((S.row, S.row + ns)),
-                                    np.concatenate((S.src, S.src + n_ext)),
-                                    np.concatenate((coef, coef))))
-        self.off_pair = np.tile(sign * self.off, 2)
+        self.S_pair = Rows(2 * len(bits), circ.S_pair_at + (np.concatenate((coef, coef)),))
+        off = sign * self.off
+        self.off_pair = np.concatenate((off, off))
         self.f_entries = _entries([sub[s] for s in range(circ.n_sig)])
         self.F = sparse_map(circ.n_sig, self.f_entries)
         d = [_over(el.d_row(), sub) for el in circ.m.integrators]
         self.d_entries = _entries(d)
         self.D = linear_map(len(d), nb, self.d_entries)
-        self.dop_entries = _entries([row if on else {} for row, on in zip(d, self.opmask)])
+        on = self.opmask[self.d_entries[0]] != 0      # (D's entries of integrators that integrate)
+        self.dop_entries = tuple(a[on] for a in self.d_entries)
         self.Dop = linear_map(len(d), nb, self.dop_entries)
         self.dop = _product(self.Dop)
         self.d = _product(self.D)
@@ -337,6 +341,9 @@ class Circuit:
                                                for s, c in el.d_row()])
         ns = len(model.surfaces)
         self.S = Rows(ns, [(i, j, c) for i, s in enumerate(model.surfaces) for j, c in s.row])
+        n_ext = 2 * n + self.n_int     # (the rows and sources of every regime's S_pair)
+        self.S_pair_at = (np.concatenate((self.S.row, self.S.row + ns)),
+                          np.concatenate((self.S.src, self.S.src + n_ext)))
         self.off0 = np.array([s.off0 for s in model.surfaces], dtype=float)
         self.off1 = np.array([s.off1 for s in model.surfaces], dtype=float)
         machine = model.values.machine
@@ -346,10 +353,26 @@ class Circuit:
             self.groups.append((lin, lin_idx, [cls(els, n, machine) for cls, els in nl.items()]))
         self.all_groups = [g for _, _, gs in self.groups for g in gs]
         self.domain_groups = [g for g in self.all_groups if g.FAULT]
-        self.ic_active = np.zeros(len(model.integrators), dtype=bool)
+        self._unlatched()
+
+    def _unlatched(self):
+        self.ic_active = np.zeros(len(self.m.integrators), dtype=bool)
         self.bits = None
         self.reg = None
         self._regimes = {}
+
+    def twin(self):
+        """A new circuit of the same model, not latched: what Circuit(model) gives, for
+        about a quarter of its cost (a stepper takes one per regime it visits). The
+        model's arrays are shared; each group is a shallow copy that set_bits latches on
+        its own (a group's arrays are never written in place: set_bits assigns new ones,
+        as the sweep's batch relies on too)."""
+        c = copy.copy(self)
+        c.groups = [(lin, idx, [copy.copy(g) for g in gs]) for lin, idx, gs in self.groups]
+        c.all_groups = [g for _, _, gs in c.groups for g in gs]
+        c.domain_groups = [g for g in c.all_groups if g.FAULT]
+        c._unlatched()
+        return c
 
     # ---------------------------------------------------------------- regimes
     def set_bits(self, bits):

@@ -869,7 +869,7 @@ class _Stepper:
                 old = next(k for k, v in self.regimes.items() if id(v) not in busy)
                 c = self.regimes.pop(old)
             else:
-                c = Circuit(self.model)
+                c = self.circ.twin()
             c.set_bits(bits)
         self.regimes[key] = c
         return c
