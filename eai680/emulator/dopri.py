@@ -61,7 +61,7 @@ STABILITY_LIMIT = 3.3  # h * |lambda| an explicit DOPRI5 step can take on a real
 def dense(x0, h, K, theta):
     """The 4th-order interpolant at fraction theta of the step (a scalar theta)."""
     th = np.array([theta, theta ** 2, theta ** 3, theta ** 4])
-    return x0 + h * (K.T @ (P @ th))
+    return x0 + h * K.T.dot(P.dot(th))     # (dot: the same products as @, less dispatch)
 
 
 _P_MID = P @ np.array([0.5, 0.5 ** 2, 0.5 ** 3, 0.5 ** 4])   # (dense's P @ th at 0.5)
@@ -69,7 +69,7 @@ _P_MID = P @ np.array([0.5, 0.5 ** 2, 0.5 ** 3, 0.5 ** 4])   # (dense's P @ th a
 
 def dense_mid(x0, h, K):
     """The interpolant at the middle of the step: dense(x0, h, K, 0.5), the same numbers."""
-    return x0 + h * (K.T @ _P_MID)
+    return x0 + h * K.T.dot(_P_MID)
 
 
 def dense_many(x0, h, K, thetas):
@@ -156,8 +156,9 @@ class StepControl:
         """Scaled RMS of the embedded error estimate; <= 1 accepts the step."""
         if not len(x):
             return 0.0
-        e = h * (E @ K) / (self.atol + self.rtol * np.maximum(np.abs(x), np.abs(x1)))
-        return math.sqrt((e @ e) / len(e))     # (math.sqrt rounds as np.sqrt does)
+        e = h * E.dot(K) / (self.atol + self.rtol * np.maximum(np.abs(x), np.abs(x1)))
+        return math.sqrt(e.dot(e) / len(e))     # (math.sqrt rounds as np.sqrt does; dot:
+                                                # the product @ gives, less dispatch)
 
     rejected = staticmethod(shrunk)     # (the rules above, on scalars)
     accepted = staticmethod(grown)
@@ -173,7 +174,7 @@ class StiffnessTest:
     def update(self, h, K, x1, x6):
         """True once the step has been limited by stability (see STIFF_STEPS)."""
         dx, df = x1 - x6, K[6] - K[5]
-        self.stiff, self.nonstiff = stiff_count(self.stiff, self.nonstiff, h, df @ df, dx @ dx)
+        self.stiff, self.nonstiff = stiff_count(self.stiff, self.nonstiff, h, df.dot(df), dx.dot(dx))
         return self.stiff >= STIFF_STEPS
 
 

@@ -67,6 +67,7 @@ the sliding flow in sliding.py):
 """
 from __future__ import annotations
 
+import math
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -351,7 +352,7 @@ def _bracket(fun, bit_old, early=None):
         if b - a <= EVENT_XTOL:
             break
         m = 0.5 * (a + b)
-        if np.isfinite(fa) and np.isfinite(fb) and fa != fb:
+        if math.isfinite(fa) and math.isfinite(fb) and fa != fb:   # (math: no array call)
             r = b - fb * (b - a) / (fb - fa)
             if a < r < b:
                 m = r
