@@ -187,3 +187,28 @@ def test_the_crossing_test_is_the_surfaces_sign_test():
             assert circ.crosses(oa, ob) == want
             outcomes.add(want)
     assert outcomes == {True, False}
+
+
+def test_a_twin_evaluates_as_a_new_circuit_and_latches_on_its_own():
+    """Circuit.twin (a stepper's circuit for each new regime) gives, in every regime, the
+    numbers a new Circuit(model) gives, bit for bit; latching the twin leaves its source's
+    latched groups alone (the function generator's segments are latched state)."""
+    rng = np.random.default_rng(13)
+    for model in models():
+        src = Circuit(model)
+        x0 = model.x0 + rng.normal(size=len(model.x0)) * 0.4
+        src.set_bits(src.consistent_bits(x0))
+        before = src.deriv(x0)
+        twin = src.twin()
+        assert twin.bits is None and twin.reg is None
+        for k in range(6):
+            x = model.x0 + rng.normal(size=len(model.x0)) * 0.4
+            bits = rng.random(len(model.surfaces)) < 0.5
+            twin.set_bits(bits)
+            fresh = Circuit(model)
+            fresh.set_bits(bits)
+            for a, b in zip(twin.deriv(x), fresh.deriv(x)):
+                assert np.array_equal(a, b)
+            assert np.array_equal(twin.dx(x), fresh.dx(x))
+        for a, b in zip(src.deriv(x0), before):
+            assert np.array_equal(a, b)

@@ -445,6 +445,29 @@ def test_overload_tolerance_is_relative_and_settable(tmp_path):
     assert [o.element for o in strict.overloads] == ["A001"]
 
 
+def test_copies_crossing_the_threshold_together_make_one_search(tmp_path, monkeypatch):
+    """A002 and A003 copy A001 (|y| alike): the three cross the overload threshold at
+    one instant, and the step's points are evaluated once for all of them (it used to be
+    one search each, about 40 evaluations apiece)."""
+    calls = [0]
+    outputs = Circuit.outputs
+
+    def counted(self, x, out=None):
+        calls[0] += 1
+        return outputs(self, x, out)
+
+    monkeypatch.setattr(Circuit, "outputs", counted)
+    base = RAMP_TO_FULL_SCALE.format(machine="until = 3.4")
+    runs = []
+    for text in (base, base + "A002 sum in=A001\nA003 sum in=A002\n"):
+        calls[0] = 0
+        runs.append((eai680.run(_write(tmp_path, text)), calls[0]))
+    (one, n1), (three, n3) = runs
+    assert [o.element for o in three.overloads] == ["A001", "A002", "A003"]
+    assert {o.first_T for o in three.overloads} == {one.overloads[0].first_T}
+    assert n3 == n1
+
+
 # ----------------------------------------------------------------- streaming
 class _Chunks:
     def __init__(self):
