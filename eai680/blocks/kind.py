@@ -234,7 +234,9 @@ class Group:
         raise NotImplementedError
 
     def set_bits(self, bits):
-        """Latch regime bits (kinds whose evaluation depends on them)."""
+        """Latch regime bits (kinds whose evaluation depends on them), by assigning the
+        latched arrays anew, never writing into them: circuits share a group's arrays
+        through shallow copies (Circuit.twin, a sweep's batch)."""
 
     def latched_rows(self, regime):
         """{signal: row} of outputs that are linear once the bits are latched (the law is
