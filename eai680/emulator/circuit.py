@@ -356,7 +356,9 @@ class Circuit:
         self._unlatched()
 
     def _unlatched(self):
+        """No regime latched yet (set_bits latches one), none condensed."""
         self.ic_active = np.zeros(len(self.m.integrators), dtype=bool)
+        self.opmask = np.zeros(len(self.m.integrators))
         self.bits = None
         self.reg = None
         self._regimes = {}
