@@ -174,7 +174,8 @@ class StiffnessTest:
     def update(self, h, K, x1, x6):
         """True once the step has been limited by stability (see STIFF_STEPS)."""
         dx, df = x1 - x6, K[6] - K[5]
-        self.stiff, self.nonstiff = stiff_count(self.stiff, self.nonstiff, h, df.dot(df), dx.dot(dx))
+        self.stiff, self.nonstiff = stiff_count(self.stiff, self.nonstiff, h, df.dot(df),
+                                                dx.dot(dx))
         return self.stiff >= STIFF_STEPS
 
 

@@ -31,8 +31,6 @@ SLIDE_PULL = 1.0        # drift correction: g relaxes onto 0 over h_max / SLIDE_
 
 def _rates(circ, j, x, v0, v1):
     """dg_j/dT along v0 and along v1 at x (central differences, one batched call)."""
-    if x.ndim == 1:
-        return _rates_one(circ, j, x, v0, v1)
     scale = SLIDE_DIFF * np.maximum(1.0, np.max(np.abs(x), axis=-1, keepdims=True))
     out = []
     pts = []
@@ -50,21 +48,6 @@ def _rates(circ, j, x, v0, v1):
         safe = np.where(d > 0, d, 1.0)
         rates.append(np.where(d > 0, (g[2 * k] - g[2 * k + 1]) / (2 * safe), 0.0))
     return rates
-
-
-def _rates_one(circ, j, x, v0, v1):
-    """``_rates`` at one state x (every evaluation of a sliding flow, every sliding test):
-    its numbers, with scalars where it has arrays of one row."""
-    scale = SLIDE_DIFF * np.maximum(1.0, np.max(np.abs(x)))
-    ds, pts = [], []
-    for v in (v0, v1):
-        size = np.max(np.abs(v))
-        d = scale / size if size > 0 else 0.0
-        ds.append(d)
-        pts += [x + d * v, x - d * v]
-    _, y, aux, rd = circ.deriv(np.stack(pts))
-    g = circ.surface_values(y, aux, rd)[:, j]
-    return [(g[2 * k] - g[2 * k + 1]) / (2 * d) if d > 0 else 0.0 for k, d in enumerate(ds)]
 
 
 def slides(circ0, circ1, j, x):
