@@ -326,20 +326,28 @@ def memory_check(model, T_end):
 
 
 # ------------------------------------------------------------------ helpers
-def _locate(fun, bit_old):
+def _locate(fun, bit_old, ahead=None):
     """Find where fun leaves the side of its latched bit, for theta in (0, 1].
 
     bit_old True means fun >= 0 is the old side. Illinois regula falsi; returns
     theta_b, the first point found on the new side (so the flipped bit agrees there).
+    ``ahead``: as ``_bracket`` takes it.
     """
-    return _bracket(fun, bit_old)[1]
+    return _bracket(fun, bit_old, ahead=ahead)[1]
 
 
-def _bracket(fun, bit_old, early=None):
+def _bracket(fun, bit_old, early=None, ahead=None):
     """(theta_a, theta_b) of ``_locate``: the last point found on the old side and the
     first on the new, at most EVENT_XTOL apart. ``early(a, b)``, if given, is asked once,
     when the bracket first narrows to DIP_XTOL: True ends the search there (a dip needs
-    no precise place); otherwise the search goes on exactly as without it."""
+    no precise place); otherwise the search goes on exactly as without it.
+
+    ``ahead(points)``, if given, is told once the points the search is about to visit
+    when it bisects from an old-side end exactly on zero (a surface on zero at the step's
+    start, or met exactly): regula falsi makes no progress from there, so while the
+    midpoints land on the new side the search halves its bracket to EVENT_XTOL, about 45
+    points (``_halvings``), which ``ahead`` may evaluate at once (a batch) for ``fun`` to
+    return. The search itself, its points and its result, is the same either way."""
     is_new = (lambda v: v < 0) if bit_old else (lambda v: v > 0)
     a, b = 0.0, 1.0
     fa, fb = fun(a), fun(b)
@@ -351,11 +359,14 @@ def _bracket(fun, bit_old, early=None):
             early = None
         if b - a <= EVENT_XTOL:
             break
-        m = 0.5 * (a + b)
+        m = mid = 0.5 * (a + b)
         if math.isfinite(fa) and math.isfinite(fb) and fa != fb:   # (math: no array call)
             r = b - fb * (b - a) / (fb - fa)
             if a < r < b:
                 m = r
+        if ahead is not None and fa == 0 and m is mid:
+            ahead(_halvings(a, b))
+            ahead = None
         fm = fun(m)
         if is_new(fm):
             b, fb = m, fm
@@ -368,6 +379,16 @@ def _bracket(fun, bit_old, early=None):
                 fb *= 0.5
             side = -1
     return a, b
+
+
+def _halvings(a, b):
+    """The points ``_bracket`` visits from the bracket (a, b) on while every midpoint
+    lands on the new side: the same arithmetic, to EVENT_XTOL."""
+    points = []
+    while b - a > EVENT_XTOL:
+        b = 0.5 * (a + b)
+        points.append(b)
+    return points
 
 
 def _count(n):
@@ -639,11 +660,13 @@ class _Stepper:
         return not self.lamps.over.any() and not top[self.amps].max(initial=0.0) > self.lamps.thr
 
     def _step_outputs(self, x, h, K):
-        """y at fraction theta of the step (x, h, K), each theta evaluated once: the
-        searches of one step for several amplifiers share their points (amplifiers whose
-        |y| agree, copies of one variable crossing the threshold together, make the very
-        same search, so all but the first cost nothing). The stepper's latched circuit
-        does not change while a step's peaks and crossings are searched."""
+        """(at, ahead): at(theta) is y at fraction theta of the step (x, h, K), each
+        theta evaluated once: the searches of one step for several amplifiers share their
+        points (amplifiers whose |y| agree, copies of one variable crossing the threshold
+        together, make the very same search, so all but the first cost nothing);
+        ahead(thetas) evaluates points a search is about to visit as one batch (the
+        numbers each gets alone; not while sliding). The stepper's latched circuit does
+        not change while a step's peaks and crossings are searched."""
         ys = {}
 
         def at(theta):
@@ -651,11 +674,17 @@ class _Stepper:
             if y is None:
                 y = ys[theta] = self.outputs(dense(x, h, K, theta))
             return y
-        return at
+
+        def ahead(thetas):
+            thetas = [t for t in thetas if t not in ys]
+            if thetas and self.sliding is None:
+                Y = self.circ.outputs(np.array([dense(x, h, K, t) for t in thetas]))
+                ys.update(zip(thetas, Y))
+        return at, ahead
 
     def _step_peaks(self, y_at, theta_end, A_amps):
         """|y| of the amplifiers at the middle, with the peak of any overloaded amplifier
-        that peaks inside this step located (golden section; y_at: ``_step_outputs``).
+        that peaks inside this step located (golden section; y_at: ``_step_outputs``'s at).
         A_amps: the amplifiers' |y| at the middle and the end (2 x n_amplifiers)."""
         amps = self.amps
         a, b, c = np.abs(self.y_prev[amps]), A_amps[0].copy(), A_amps[1]
@@ -665,9 +694,10 @@ class _Stepper:
             self.peaks[sj] = max(self.peaks[sj], b[j])
         return b
 
-    def _overloads(self, h, y_at, thetas, A, A_amps, mid_peak):
+    def _overloads(self, h, points, thetas, A, A_amps, mid_peak):
         """Track threshold crossings over the sub-intervals (A: |y| at their ends, A_amps
-        its amplifiers' columns; y_at: ``_step_outputs``); return the halt theta or None."""
+        its amplifiers' columns; points: ``_step_outputs``); return the halt theta or None."""
+        y_at, ahead = points
         amps, L = self.amps, self.lamps
         prev_t = 0.0
         starts = {}
@@ -681,7 +711,10 @@ class _Stepper:
                 def fun(u, a0=prev_t, b0=th, sj=sj):
                     return abs(y_at(a0 + u * (b0 - a0))[sj]) - L.thr
 
-                tc = prev_t + _locate(fun, bool(L.over[j])) * (th - prev_t)
+                def fun_ahead(us, a0=prev_t, b0=th):
+                    ahead([a0 + u * (b0 - a0) for u in us])
+
+                tc = prev_t + _locate(fun, bool(L.over[j]), fun_ahead) * (th - prev_t)
                 if now[j]:
                     L.over[j], L.since[j], L.peak[j] = True, self.T + tc * h, L.thr
                     starts[j] = tc
@@ -784,6 +817,19 @@ class _Stepper:
                 v = values[u] = (self._switch_values(out[1], out[2], out[3], xs)[0], out)
             return v
 
+        def ahead(us, top):
+            """at(u * top) for the points us, the new ones evaluated as one batch (the
+            numbers each would get alone: Circuit evaluates a batch row by row alike)."""
+            us = [u * top for u in us]
+            us = [u for u in us if u not in values]
+            if not us:
+                return
+            X = np.array([dense(x, h, K, a + u * (b - a)) for u in us])
+            f, y, aux, rd = self.rhs(X)
+            g = self.circ.surface_values(y, aux, rd)
+            for i, u in enumerate(us):
+                values[u] = (g[i], (f[i], y[i], aux[i], rd[i]))
+
         is_dip = False
 
         def early(lo, hi):
@@ -802,7 +848,9 @@ class _Stepper:
             first = ua is None     # (a later, earlier crossing is searched to the end)
             top = 1.0 if first else ua
             lo, hi = _bracket(lambda u, j=j: at(u * top)[0][j], bool(bits[j]),
-                              early if first else None)
+                              early if first else None,
+                              None if self.sliding is not None else
+                              lambda us, top=top: ahead(us, top))
             if not first:
                 is_dip = False
             ua, ub = lo * top, hi * top
@@ -1052,9 +1100,9 @@ class _Stepper:
             halt_theta = None
         else:
             A_amps = A[:, self.amps]
-            y_at = self._step_outputs(x, h, K)
-            mid_peak = self._step_peaks(y_at, theta_end, A_amps)
-            halt_theta = self._overloads(h, y_at, (tm, theta_end), A, A_amps, mid_peak)
+            points = self._step_outputs(x, h, K)
+            mid_peak = self._step_peaks(points[0], theta_end, A_amps)
+            halt_theta = self._overloads(h, points, (tm, theta_end), A, A_amps, mid_peak)
         if halt_theta is not None:
             Tc = T + halt_theta * h
             xh = dense(x, h, K, halt_theta)
