@@ -468,6 +468,64 @@ def test_copies_crossing_the_threshold_together_make_one_search(tmp_path, monkey
     assert n3 == n1
 
 
+def test_a_search_from_an_exact_zero_takes_its_halvings_at_once():
+    """From an old-side end exactly on zero regula falsi makes no progress: the search
+    bisects to EVENT_XTOL, and tells ``ahead`` those points first, once; it visits
+    exactly them and ends where it ends without ``ahead``."""
+    from eai680.emulator.solver import _bracket
+
+    def g(u):
+        return 3e-12 * u            # on zero at the step's start, then across (bit clear)
+
+    seen, told = [], []
+
+    def fun(u):
+        seen.append(u)
+        return g(u)
+
+    plain = _bracket(g, False)
+    assert _bracket(fun, False, ahead=told.append) == plain == (0.0, 2.0 ** -44)
+    assert len(told) == 1 and told[0] == seen[2:] and len(seen) == 46
+
+
+ZERO_START = """
+[machine]
+until = 1
+sample = 0.1
+[elements]
+A001 int in=-1 label=[ramp/1]
+C01 cmp a=A001
+A002 int in=-1 reset=C01 label=[r/1]
+"""  # C01's input is on zero at T = 0 and leaves it at once: an event a step's 1e-13 in
+
+
+def test_points_evaluated_ahead_give_the_numbers_each_gets_alone(tmp_path, monkeypatch):
+    """The search of ZERO_START's first event evaluates its ~45 points as one batch:
+    the run is the same, bit for bit, as with every point evaluated alone (the search
+    told nothing ahead), with some 40 fewer single evaluations."""
+    from eai680.emulator import solver
+
+    calls = {"one": 0, "batch": 0}
+    deriv = Circuit.deriv
+
+    def counted(self, x):
+        calls["one" if np.ndim(x) == 1 else "batch"] += 1
+        return deriv(self, x)
+
+    monkeypatch.setattr(Circuit, "deriv", counted)
+    path = _write(tmp_path, ZERO_START)
+    runs = []
+    for halvings in (solver._halvings, lambda a, b: []):
+        monkeypatch.setattr(solver, "_halvings", halvings)
+        calls.update(one=0, batch=0)
+        runs.append((eai680.run(path).result, dict(calls)))
+    (ahead, n_ahead), (alone, n_alone) = runs
+    assert [e[1] for e in ahead.events] == ["C01"] and ahead.events == alone.events
+    assert np.array_equal(ahead.Y, alone.Y) and np.array_equal(ahead.peaks, alone.peaks)
+    assert ahead.stats == alone.stats
+    assert n_ahead["batch"] == n_alone["batch"] + 1 and n_alone["one"] - n_ahead["one"] >= 40
+
+
 # ----------------------------------------------------------------- streaming
 class _Chunks:
     def __init__(self):
