@@ -45,126 +45,131 @@ _MUL, _ADD, _SUB, _DIV, _MAX, _NEG = (OPS[k] for k in ("mul", "add", "sub", "div
 
 
 # ------------------------------------------------------------------ the kernel
+# The evaluation runs over the work columns 0..nw, contiguous (so the compiler
+# vectorises the loops), column j being variant wv[j]; its coefficients and parameters
+# are the columns of those variants gathered (``_gather``) when fewer than WORK_FILL of
+# the columns still step (the others are computed and ignored: cheaper than gathering at
+# every change, as the numpy batch's active set).
+WORK_FILL = 0.8
+
+
 @partial(_jit, inline="always")
-def _apply(G, m, C, cols, na, vals, out, at):
-    """out[at + r, v] = row r of map m (its entries' coefficients C[crow, v]) applied to
-    vals[:, v], for the variants v = cols[:na], the entries of a row in their order."""
+def _apply(G, m, C, nw, vals, out, at):
+    """out[at + r, j] = row r of map m (its entries' coefficients C[crow, j]) applied to
+    vals[:, j], j < nw, the entries of a row in their order."""
     MP, ptr, src, crow = G[1], G[2], G[3], G[4]
     r0, nr = MP[m, 0], MP[m, 1]
     for r in range(nr):
-        rr = r0 + r
-        for j in range(na):
-            out[at + r, cols[j]] = 0.0
-        for k in range(ptr[rr], ptr[rr + 1]):
-            s, c = src[k], crow[k]
-            for j in range(na):
-                v = cols[j]
-                out[at + r, v] += C[c, v] * vals[s, v]
+        o = out[at + r]
+        for j in range(nw):
+            o[j] = 0.0
+        for k in range(ptr[r0 + r], ptr[r0 + r + 1]):
+            c, s = C[crow[k]], vals[src[k]]
+            for j in range(nw):
+                o[j] += c[j] * s[j]
 
 
 @partial(_jit, inline="always")
-def _base(G, C, PAR, cols, na, X, Bv, U, R):
-    """The base values Bv[:, v] at states X[:, v] for v in cols[:na] (Circuit.base, each
-    variant on its own maps): +1, the states, each level's ports and laws."""
+def _base(G, C, PAR, nw, X, Bv, U, R):
+    """The base values Bv at states X, per work column (Circuit.base, each variant on its
+    own maps): +1, the states, each level's ports and the laws' TAPE."""
     lv, calls, parts, tape = G[0], G[5], G[6], G[7]
-    n_int = X.shape[0]
-    for j in range(na):
-        v = cols[j]
-        Bv[0, v] = 1.0
-        for i in range(n_int):
-            Bv[1 + i, v] = X[i, v]
+    for j in range(nw):
+        Bv[0, j] = 1.0
+    for i in range(X.shape[0]):
+        for j in range(nw):
+            Bv[1 + i, j] = X[i, j]
     for lvl in range(lv.shape[0]):
-        _apply(G, lv[lvl, 0], C, cols, na, Bv, U, lv[lvl, 1])
+        _apply(G, lv[lvl, 0], C, nw, Bv, U, lv[lvl, 1])
         for c in range(lv[lvl, 2], lv[lvl, 2] + lv[lvl, 3]):
             n, out0, t0, nt, out_reg = calls[c, 0], calls[c, 1], calls[c, 2], calls[c, 3], calls[c, 4]
             q0, pp0, npp, nq = calls[c, 5], calls[c, 6], calls[c, 7], calls[c, 8]
             for i in range(n):
                 for k in range(npp):
-                    row = parts[pp0 + k] + i
-                    for j in range(na):
-                        R[k, cols[j]] = U[row, cols[j]]
+                    R[k, :nw] = U[parts[pp0 + k] + i, :nw]
                 for q in range(nq):
-                    row = q0 + q * n + i
-                    for j in range(na):
-                        R[npp + q, cols[j]] = PAR[row, cols[j]]
+                    R[npp + q, :nw] = PAR[q0 + q * n + i, :nw]
                 for t in range(t0, t0 + nt):
                     op, d, a, b = tape[t, 0], tape[t, 1], tape[t, 2], tape[t, 3]
+                    rd, ra, rb = R[d], R[a], R[max(b, 0)]
                     if op == _MUL:
-                        for j in range(na):
-                            v = cols[j]
-                            R[d, v] = R[a, v] * R[b, v]
+                        for j in range(nw):
+                            rd[j] = ra[j] * rb[j]
                     elif op == _ADD:
-                        for j in range(na):
-                            v = cols[j]
-                            R[d, v] = R[a, v] + R[b, v]
+                        for j in range(nw):
+                            rd[j] = ra[j] + rb[j]
                     elif op == _SUB:
-                        for j in range(na):
-                            v = cols[j]
-                            R[d, v] = R[a, v] - R[b, v]
+                        for j in range(nw):
+                            rd[j] = ra[j] - rb[j]
                     elif op == _DIV:
-                        for j in range(na):
-                            v = cols[j]
-                            R[d, v] = R[a, v] / R[b, v]
+                        for j in range(nw):
+                            rd[j] = ra[j] / rb[j]
                     elif op == _MAX:     # (numpy's maximum: a NaN on either side wins)
-                        for j in range(na):
-                            v = cols[j]
-                            va, vb = R[a, v], R[b, v]
-                            R[d, v] = va if (va >= vb or va != va) else vb
+                        for j in range(nw):
+                            va, vb = ra[j], rb[j]
+                            rd[j] = va if (va >= vb or va != va) else vb
                     elif op == _NEG:
-                        for j in range(na):
-                            v = cols[j]
-                            R[d, v] = -R[a, v]
+                        for j in range(nw):
+                            rd[j] = -ra[j]
                     else:
-                        for j in range(na):
-                            v = cols[j]
-                            R[d, v] = np.sqrt(R[a, v])
-                for j in range(na):
-                    Bv[out0 + i, cols[j]] = R[out_reg, cols[j]]
+                        for j in range(nw):
+                            rd[j] = np.sqrt(ra[j])
+                Bv[out0 + i, :nw] = R[out_reg, :nw]
 
 
 @partial(_jit, inline="always")
-def _point(G, C, MC, PAR, flt, cols, na, X, Bv, U, R, E, f, SV, MV):
+def _point(G, C, MC, PAR, opw, nw, X, Bv, U, R, E, f, SV, MV):
     """Everything the checks read at states X: E = [y, aux, rd] (the batch's surfaces'
     sources), f = rd * opmask, the surface values SV (without their offsets) and the
     domain rows MV (before scale and offset)."""
     sizes = G[-1]
-    n_sig, n_nl, n_int, nl0, m_F, m_D, m_S, ns = (sizes[0], sizes[1], sizes[2], sizes[3],
-                                                  sizes[4], sizes[5], sizes[7], sizes[8])
-    _base(G, C, PAR, cols, na, X, Bv, U, R)
-    _apply(G, m_F, C, cols, na, Bv, E, 0)
+    n_sig, n_nl, n_int, nl0, m_F, m_D, m_S = (sizes[0], sizes[1], sizes[2], sizes[3],
+                                              sizes[4], sizes[5], sizes[7])
+    _base(G, C, PAR, nw, X, Bv, U, R)
+    _apply(G, m_F, C, nw, Bv, E, 0)
     for q in range(n_nl):
-        for j in range(na):
-            E[n_sig + q, cols[j]] = Bv[nl0 + q, cols[j]]
-    _apply(G, m_D, C, cols, na, Bv, E, n_sig + n_nl)
+        E[n_sig + q, :nw] = Bv[nl0 + q, :nw]
+    _apply(G, m_D, C, nw, Bv, E, n_sig + n_nl)
     for i in range(n_int):
-        for j in range(na):
-            v = cols[j]
-            f[i, v] = E[n_sig + n_nl + i, v] * flt[v, 2 * ns + i]
-    _apply(G, m_S, C, cols, na, E, SV, 0)
-    _apply(G, sizes[9], MC, cols, na, E, MV, 0)
+        e, o, fi = E[n_sig + n_nl + i], opw[i], f[i]
+        for j in range(nw):
+            fi[j] = e[j] * o[j]
+    _apply(G, m_S, C, nw, E, SV, 0)
+    _apply(G, sizes[9], MC, nw, E, MV, 0)
 
 
 @partial(_jit, inline="always")
-def _clear(G, v, E, SV, MV, flt, flags, dom, runaway):
-    """0 when nothing at the point (E, SV, MV: column v) is the numpy batch's to decide
-    (every surface agrees with its bit, every output finite and below runaway, every
-    domain margin below zero: compiled._clear's tests), else 10 (HANDED_BACK)."""
+def _clear(G, j, v, E, SV, MV, flt, flags, dom, runaway):
+    """0 when nothing at the point (E, SV, MV: work column j of variant v) is the numpy
+    batch's to decide (every surface agrees with its bit, every output finite and below
+    runaway, every domain margin below zero: compiled._clear's tests), else 10."""
     sizes = G[-1]
     n_sig, ns = sizes[0], sizes[8]
     for s in range(ns):
         if flags[v, s]:
-            if not SV[s, v] + flt[v, ns + s] >= 0.0:
+            if not SV[s, j] + flt[v, ns + s] >= 0.0:
                 return 10
-        elif not SV[s, v] + flt[v, s] <= 0.0:
+        elif not SV[s, j] + flt[v, s] <= 0.0:
             return 10
     for i in range(n_sig):
-        if not abs(E[i, v]) <= runaway:
+        if not abs(E[i, j]) <= runaway:
             return 10
     for d in range(MV.shape[0]):
-        if dom[3, d, v] != 0.0 and not dom[1, d, v] * (dom[0, d, v] * MV[d, v]) \
-                + dom[2, d, v] < 0.0:
+        if dom[3, d, j] != 0.0 and not dom[1, d, j] * (dom[0, d, j] * MV[d, j]) \
+                + dom[2, d, j] < 0.0:
             return 10
     return 0
+
+
+@partial(_jit, inline="always")
+def _dense(PD, K, Xw, ht, j, th, out, n_int):
+    """out[:, j] = the 4th-order dense output at theta th of work column j's step."""
+    for i in range(n_int):
+        acc = 0.0
+        for q in range(7):
+            acc += K[q, i, j] * (PD[q, 0] * th + PD[q, 1] * th ** 2 + PD[q, 2] * th ** 3
+                                 + PD[q, 3] * th ** 4)
+        out[i, j] = Xw[i, j] + ht[j] * acc
 
 
 @_jit
@@ -175,20 +180,25 @@ def _steps(act, it_max, G, C, MC, PAR, dom, flt, flags, W, tabs, st, ist, why):
     (x, T, h, f0, y_prev, y_last, peaks, lpeak, thr_c, thr, T_end, max_step, rtol, atol,
      sT, Ybuf, scal) = st
     over, halt, k_next, n_grid, n_tot, max_steps, steps, rejected, nfev, n_events, off = ist
-    K, XI, X1, XM, Bv, U, R, E1, EM, f1, fm, SV1, SVm, MV1, MVm, ht, err, cur, ok, sl, rowk = W
+    (K, XI, X1, XM, Bv, U, R, E1, EM, f1, fm, SV1, SVm, MV1, MVm, ht, err, wv, alive,
+     Cw, PARw, MCw, domw, opw, Xw, take, rowk) = W
     runaway, end_rtol, sample_rtol, keep = scal[0], scal[1], scal[2], scal[3] != 0.0
     sizes = G[-1]
-    n_sig, n_int, m_Dop, amps = sizes[0], sizes[2], sizes[6], G[8]
+    n_sig, n_int, ns, m_Dop, amps = sizes[0], sizes[2], sizes[8], sizes[6], G[8]
     n_amp = amps.shape[0]
-    n_cur = act.shape[0]
-    for j in range(n_cur):
-        cur[j] = act[j]
+    nw = act.shape[0]
+    for j in range(nw):
+        wv[j] = act[j]
         why[act[j]] = 0
+        alive[j] = True
+    gathered = False
     for it in range(it_max + 1):
         # ---- who steps: not at the end, the budget not spent (the batch's own tests)
-        na = 0
-        for j in range(n_cur):
-            v = cur[j]
+        live = 0
+        for j in range(nw):
+            if not alive[j]:
+                continue
+            v = wv[j]
             if not T[v] < T_end[v] * (1 - end_rtol):
                 why[v] = END
             elif steps[v] + rejected[v] + n_events[v] > max_steps[v]:
@@ -196,90 +206,110 @@ def _steps(act, it_max, G, C, MC, PAR, dom, flt, flags, W, tabs, st, ist, why):
             elif it == it_max:
                 why[v] = PAUSED
             else:
-                cur[na] = v
-                na += 1
-        n_cur = na
-        if not na:
+                live += 1
+                continue
+            alive[j] = False
+        if not live:
             break
-        for j in range(na):
-            v = cur[j]
-            ht[v] = min(h[v], max_step[v], T_end[v] - T[v])
-        # ---- the Dormand-Prince step (dopri.dp_step)
-        for i in range(n_int):
-            for j in range(na):
-                K[0, i, cur[j]] = f0[cur[j], i]
+        if not gathered or live < WORK_FILL * nw:   # ---- the work columns gathered anew
+            jn = 0
+            for j in range(nw):
+                if alive[j]:
+                    wv[jn] = wv[j]
+                    jn += 1
+            nw = live
+            for j in range(nw):
+                alive[j] = True
+            for e in range(C.shape[0]):
+                for j in range(nw):
+                    Cw[e, j] = C[e, wv[j]]
+            for e in range(PAR.shape[0]):
+                for j in range(nw):
+                    PARw[e, j] = PAR[e, wv[j]]
+            for e in range(MC.shape[0]):
+                for j in range(nw):
+                    MCw[e, j] = MC[e, wv[j]]
+            for j in range(nw):
+                v = wv[j]
+                for q in range(4):
+                    for d in range(dom.shape[1]):
+                        domw[q, d, j] = dom[q, d, v]
+                for i in range(n_int):
+                    opw[i, j] = flt[v, 2 * ns + i]
+            gathered = True
+        for j in range(nw):
+            v = wv[j]
+            ht[j] = min(h[v], max_step[v], T_end[v] - T[v])
+            for i in range(n_int):
+                Xw[i, j] = x[v, i]
+                K[0, i, j] = f0[v, i]
+        # ---- the Dormand-Prince step (dopri.dp_step), over every work column
         for s in range(1, 6):
             for i in range(n_int):
-                for j in range(na):
-                    v = cur[j]
+                for j in range(nw):
                     acc = 0.0
                     for q in range(s):
-                        acc += (ht[v] * SR[s, q]) * K[q, i, v]
-                    XI[i, v] = x[v, i] + acc
-            _base(G, C, PAR, cur, na, XI, Bv, U, R)
-            _apply(G, m_Dop, C, cur, na, Bv, K[s], 0)
+                        acc += (ht[j] * SR[s, q]) * K[q, i, j]
+                    XI[i, j] = Xw[i, j] + acc
+            _base(G, Cw, PARw, nw, XI, Bv, U, R)
+            _apply(G, m_Dop, Cw, nw, Bv, K[s], 0)
         for i in range(n_int):
-            for j in range(na):
-                v = cur[j]
+            for j in range(nw):
                 acc = 0.0
                 for q in range(6):
-                    acc += (ht[v] * SR[6, q]) * K[q, i, v]
-                X1[i, v] = x[v, i] + acc
-        _point(G, C, MC, PAR, flt, cur, na, X1, Bv, U, R, E1, f1, SV1, MV1)
-        # ---- its error (dopri.StepControl.error); rejected steps retried next iteration
+                    acc += (ht[j] * SR[6, q]) * K[q, i, j]
+                X1[i, j] = Xw[i, j] + acc
+        _point(G, Cw, MCw, PARw, opw, nw, X1, Bv, U, R, E1, f1, SV1, MV1)
+        for i in range(n_int):
+            K[6, i, :nw] = f1[i, :nw]
+        # ---- its error (dopri.StepControl.error); a rejected step is retried next time
         n_ok = 0
-        for j in range(na):
-            v = cur[j]
+        for j in range(nw):
+            if not alive[j]:
+                continue
+            v = wv[j]
             ss = 0.0
             for i in range(n_int):
-                K[6, i, v] = f1[i, v]
                 acc = 0.0
                 for q in range(7):
-                    acc += E_[q] * K[q, i, v]
-                e = ht[v] * acc / (atol[v] + rtol[v] * max(abs(x[v, i]), abs(X1[i, v])))
+                    acc += E_[q] * K[q, i, j]
+                e = ht[j] * acc / (atol[v] + rtol[v] * max(abs(Xw[i, j]), abs(X1[i, j])))
                 ss += e * e
-            err[v] = np.sqrt(ss / n_int)
-            if err[v] <= 1.0:
-                ok[n_ok] = v
+            err[j] = np.sqrt(ss / n_int)
+            if err[j] <= 1.0:
                 n_ok += 1
-        keep_n = 0
-        for j in range(na):
-            v = cur[j]
-            if err[v] <= 1.0:
-                cur[keep_n] = v
-                keep_n += 1
                 continue
-            h_retry = _shrunk(ht[v], err[v])
+            h_retry = _shrunk(ht[j], err[j])
             if _too_small(h_retry, T[v]):
                 why[v] = 14
+                alive[j] = False
                 continue
             rejected[v] += 1
             nfev[v] += 6
             h[v] = h_retry
-            cur[keep_n] = v
-            keep_n += 1
-        n_cur = keep_n
         if not n_ok:
             continue
         # ---- the middle (dopri.dense_mid) and the checks at both points
         for i in range(n_int):
-            for j in range(n_ok):
-                v = ok[j]
+            for j in range(nw):
                 acc = 0.0
                 for q in range(7):
-                    acc += K[q, i, v] * PM[q]
-                XM[i, v] = x[v, i] + ht[v] * acc
-        _point(G, C, MC, PAR, flt, ok, n_ok, XM, Bv, U, R, EM, fm, SVm, MVm)
-        n_take = 0
-        for j in range(n_ok):
-            v = ok[j]
-            cause = _clear(G, v, EM, SVm, MVm, flt, flags, dom, runaway)
+                    acc += K[q, i, j] * PM[q]
+                XM[i, j] = Xw[i, j] + ht[j] * acc
+        _point(G, Cw, MCw, PARw, opw, nw, XM, Bv, U, R, EM, fm, SVm, MVm)
+        max_rows = 0
+        for j in range(nw):
+            take[j] = False
+            if not alive[j] or not err[j] <= 1.0:
+                continue
+            v = wv[j]
+            cause = _clear(G, j, v, EM, SVm, MVm, flt, flags, domw, runaway)
             if not cause:
-                cause = _clear(G, v, E1, SV1, MV1, flt, flags, dom, runaway)
+                cause = _clear(G, j, v, E1, SV1, MV1, flt, flags, domw, runaway)
             if not cause:
                 for a in range(n_amp):
                     s = amps[a]
-                    bm, c = abs(EM[s, v]), abs(E1[s, v])
+                    bm, c = abs(EM[s, j]), abs(E1[s, j])
                     if over[v, a]:
                         if bm <= thr[v] or c <= thr[v] or (bm > abs(y_prev[v, s]) and bm >= c):
                             cause = 11
@@ -289,85 +319,73 @@ def _steps(act, it_max, G, C, MC, PAR, dom, flt, flags, W, tabs, st, ist, why):
                         cause = 11
             if not cause:
                 j_end, end_row = _due_rows(k_next[v], n_tot[v], n_grid[v], sT[v], T_end[v],
-                                           T[v] + ht[v])
+                                           T[v] + ht[j])
                 if end_row:
                     cause = 12
             if cause:
                 why[v] = cause
+                alive[j] = False
                 continue
-            ok[n_take] = v
-            n_take += 1
-        # (the handed-back variants leave the iteration list)
-        keep_n = 0
-        for j in range(n_cur):
-            v = cur[j]
-            if why[v] < 10:
-                cur[keep_n] = v
-                keep_n += 1
-        n_cur = keep_n
-        # ---- the steps taken: peaks, samples (batchstep.BatchStepper._quiet, _samples)
-        max_rows = 0
-        for j in range(n_take):
-            v = ok[j]
+            # ---- taken: peaks (batchstep.BatchStepper._quiet)
+            take[j] = True
+            rowk[j] = j_end
+            max_rows = max(max_rows, j_end - k_next[v])
             nfev[v] += 7
             for a in range(n_amp):
                 if over[v, a]:
                     s = amps[a]
-                    lpeak[v, a] = max(lpeak[v, a], abs(EM[s, v]), abs(E1[s, v]))
+                    lpeak[v, a] = max(lpeak[v, a], abs(EM[s, j]), abs(E1[s, j]))
             for i in range(n_sig):
-                peaks[v, i] = max(peaks[v, i], abs(EM[i, v]), abs(E1[i, v]))
-            j_end, _ = _due_rows(k_next[v], n_tot[v], n_grid[v], sT[v], T_end[v], T[v] + ht[v])
-            max_rows = max(max_rows, j_end - k_next[v])
+                peaks[v, i] = max(peaks[v, i], abs(EM[i, j]), abs(E1[i, j]))
+        # ---- the samples inside the steps taken (BatchStepper._samples), rank by rank
         for rank in range(max_rows):
             n_s = 0
-            for j in range(n_take):
-                v = ok[j]
-                T1 = T[v] + ht[v]
-                j_end, _ = _due_rows(k_next[v], n_tot[v], n_grid[v], sT[v], T_end[v], T1)
+            for j in range(nw):
+                if not take[j]:
+                    continue
+                v = wv[j]
                 kr = k_next[v] + rank
-                if kr >= j_end:
+                if kr >= rowk[j]:
                     continue
-                Tr = kr * sT[v]
-                if abs(Tr - T1) <= sample_rtol * max(1.0, T1):     # the step's end: y1
-                    for i in range(n_sig):
-                        if keep:
-                            Ybuf[off[v] + kr, i] = E1[i, v]
+                T1 = T[v] + ht[j]
+                if abs(kr * sT[v] - T1) <= sample_rtol * max(1.0, T1):   # the end: y1
+                    if keep:
+                        for i in range(n_sig):
+                            Ybuf[off[v] + kr, i] = E1[i, j]
                     continue
-                th = (Tr - T[v]) / ht[v]
-                for i in range(n_int):
-                    acc = 0.0
-                    for q in range(7):
-                        wq = PD[q, 0] * th + PD[q, 1] * th ** 2 + PD[q, 2] * th ** 3 \
-                            + PD[q, 3] * th ** 4
-                        acc += K[q, i, v] * wq
-                    XM[i, v] = x[v, i] + ht[v] * acc
-                rowk[v] = kr
-                sl[n_s] = v
+                _dense(PD, K, Xw, ht, j, (kr * sT[v] - T[v]) / ht[j], XM, n_int)
                 n_s += 1
-            if n_s:
-                _base(G, C, PAR, sl, n_s, XM, Bv, U, R)
-                _apply(G, sizes[4], C, sl, n_s, Bv, EM, 0)
-                for j in range(n_s):
-                    v = sl[j]
-                    kr = rowk[v]
+            if not n_s:
+                continue
+            _base(G, Cw, PARw, nw, XM, Bv, U, R)
+            _apply(G, sizes[4], Cw, nw, Bv, EM, 0)
+            for j in range(nw):
+                if not take[j]:
+                    continue
+                v = wv[j]
+                kr = k_next[v] + rank
+                T1 = T[v] + ht[j]
+                if kr >= rowk[j] or abs(kr * sT[v] - T1) <= sample_rtol * max(1.0, T1):
+                    continue
+                for i in range(n_sig):
+                    peaks[v, i] = max(peaks[v, i], abs(EM[i, j]))
+                if keep:
                     for i in range(n_sig):
-                        peaks[v, i] = max(peaks[v, i], abs(EM[i, v]))
-                        if keep:
-                            Ybuf[off[v] + kr, i] = EM[i, v]
+                        Ybuf[off[v] + kr, i] = EM[i, j]
         # ---- the new state
-        for j in range(n_take):
-            v = ok[j]
-            T1 = T[v] + ht[v]
-            j_end, _ = _due_rows(k_next[v], n_tot[v], n_grid[v], sT[v], T_end[v], T1)
-            k_next[v] = max(k_next[v], j_end)
-            h[v] = _grown(ht[v], err[v])
-            T[v] = T1
+        for j in range(nw):
+            if not take[j]:
+                continue
+            v = wv[j]
+            k_next[v] = max(k_next[v], rowk[j])
+            h[v] = _grown(ht[j], err[j])
+            T[v] = T[v] + ht[j]
             for i in range(n_int):
-                x[v, i] = X1[i, v]
-                f0[v, i] = K[6, i, v]
+                x[v, i] = X1[i, j]
+                f0[v, i] = K[6, i, j]
             for i in range(n_sig):
-                y_prev[v, i] = E1[i, v]
-                y_last[v, i] = E1[i, v]
+                y_prev[v, i] = E1[i, j]
+                y_last[v, i] = E1[i, j]
             steps[v] += 1
     return 0
 
@@ -436,15 +454,14 @@ class BatchFast:
         self.C = None
         n_sig, n_int = bc.n_sig, bc.n_int
         n_ext = n_sig + bc.n_nl + n_int
-        self.W = (np.zeros((7, n_int, B)), np.zeros((n_int, B)), np.zeros((n_int, B)),
-                  np.zeros((n_int, B)), np.zeros((bc.n_base, B)), np.zeros((self.n_u, B)),
-                  np.zeros((self.n_regs, B)), np.zeros((n_ext, B)), np.zeros((n_ext, B)),
-                  np.zeros((n_int, B)), np.zeros((n_int, B)),
-                  np.zeros((max(bc.n_surf, 1), B)), np.zeros((max(bc.n_surf, 1), B)),
-                  np.zeros((self.dom.shape[1], B)), np.zeros((self.dom.shape[1], B)),
-                  np.zeros(B), np.zeros(B), np.zeros(B, dtype=np.int64),
-                  np.zeros(B, dtype=np.int64), np.zeros(B, dtype=np.int64),
-                  np.zeros(B, dtype=np.int64))
+        z = (lambda *shape: np.zeros(shape))
+        n_dom, n_s = self.dom.shape[1], max(bc.n_surf, 1)
+        self.W = [z(7, n_int, B), z(n_int, B), z(n_int, B), z(n_int, B), z(bc.n_base, B),
+                  z(self.n_u, B), z(self.n_regs, B), z(n_ext, B), z(n_ext, B), z(n_int, B),
+                  z(n_int, B), z(n_s, B), z(n_s, B), z(n_dom, B), z(n_dom, B), z(B), z(B),
+                  np.zeros(B, dtype=np.int64), np.zeros(B, dtype=bool), None,
+                  z(*self.PAR.shape), z(*self.MC.shape), z(*self.dom.shape), z(n_int, B),
+                  z(n_int, B), np.zeros(B, dtype=bool), np.zeros(B, dtype=np.int64)]
         self.why = np.zeros(B, dtype=np.int64)
         self.thr_c = np.ascontiguousarray(sp.lamps.thr_c, dtype=float)
         self.amps = np.ascontiguousarray(sp.amps, dtype=np.int64)
@@ -506,6 +523,7 @@ class BatchFast:
         self.G = (lv, mp, ptr, src, crow, np.array(self.code, dtype=np.int64).reshape(-1, 9),
                   self.parts, self.tape, self.amps, sizes)
         self.C = bc.coef_block
+        self.W[19] = np.zeros_like(self.C)      # (its work columns)
 
     def advance(self, sp, r):
         """Take the quiet steps of the variants r of the stepper sp, each until its first
@@ -531,7 +549,7 @@ class BatchFast:
         act = np.ascontiguousarray(r, dtype=np.int64)
         before = int(sp.steps[act].sum())
         _steps(act, ITERATIONS_PER_CALL, self.G, self.C, self.MC, self.PAR, self.dom,
-               bc.float_block, bc.flag_block, self.W, self.tabs, st, ist, self.why)
+               bc.float_block, bc.flag_block, tuple(self.W), self.tabs, st, ist, self.why)
         self.steps += int(sp.steps[act].sum()) - before
         w = self.why[act]
         return act[(w >= 10) | (w == BUDGET)]
