@@ -139,37 +139,42 @@ def _point(G, C, MC, PAR, opw, nw, X, Bv, U, R, E, f, SV, MV):
 
 
 @partial(_jit, inline="always")
-def _clear(G, j, v, E, SV, MV, flt, flags, dom, runaway):
-    """0 when nothing at the point (E, SV, MV: work column j of variant v) is the numpy
-    batch's to decide (every surface agrees with its bit, every output finite and below
-    runaway, every domain margin below zero: compiled._clear's tests), else 10."""
+def _check(G, nw, E, SV, MV, bitw, o0w, o1w, domw, runaway, bad):
+    """bad[j] set where something at the point (E, SV, MV) is the numpy batch's to decide:
+    a surface off its bit, an output not finite or past runaway, a domain margin not
+    below zero (compiled._clear's tests, the same comparisons)."""
     sizes = G[-1]
-    n_sig, ns = sizes[0], sizes[8]
-    for s in range(ns):
-        if flags[v, s]:
-            if not SV[s, j] + flt[v, ns + s] >= 0.0:
-                return 10
-        elif not SV[s, j] + flt[v, s] <= 0.0:
-            return 10
-    for i in range(n_sig):
-        if not abs(E[i, j]) <= runaway:
-            return 10
+    for s in range(sizes[8]):
+        sv, bt, o0, o1 = SV[s], bitw[s], o0w[s], o1w[s]
+        for j in range(nw):
+            if bt[j]:
+                bad[j] |= not sv[j] + o1[j] >= 0.0
+            else:
+                bad[j] |= not sv[j] + o0[j] <= 0.0
+    for i in range(sizes[0]):
+        e = E[i]
+        for j in range(nw):
+            bad[j] |= not abs(e[j]) <= runaway
     for d in range(MV.shape[0]):
-        if dom[3, d, j] != 0.0 and not dom[1, d, j] * (dom[0, d, j] * MV[d, j]) \
-                + dom[2, d, j] < 0.0:
-            return 10
-    return 0
+        m, sc, sg, of, on = MV[d], domw[0, d], domw[1, d], domw[2, d], domw[3, d]
+        for j in range(nw):
+            bad[j] |= on[j] != 0.0 and not sg[j] * (sc[j] * m[j]) + of[j] < 0.0
 
 
 @partial(_jit, inline="always")
-def _dense(PD, K, Xw, ht, j, th, out, n_int):
-    """out[:, j] = the 4th-order dense output at theta th of work column j's step."""
+def _weighted(K, s_max, coef, ht, X0, ACC, out, nw, n_int):
+    """out[i, j] = X0[i, j] + sum_q (ht[j] coef[q]) K[q, i, j] (q < s_max), for the work
+    columns j < nw (ACC: scratch)."""
     for i in range(n_int):
-        acc = 0.0
-        for q in range(7):
-            acc += K[q, i, j] * (PD[q, 0] * th + PD[q, 1] * th ** 2 + PD[q, 2] * th ** 3
-                                 + PD[q, 3] * th ** 4)
-        out[i, j] = Xw[i, j] + ht[j] * acc
+        acc = ACC[:nw]
+        acc[:] = 0.0
+        for q in range(s_max):
+            c, k = coef[q], K[q, i]
+            for j in range(nw):
+                acc[j] += (ht[j] * c) * k[j]
+        o, x0 = out[i], X0[i]
+        for j in range(nw):
+            o[j] = x0[j] + acc[j]
 
 
 @_jit
@@ -180,18 +185,19 @@ def _steps(act, it_max, G, C, MC, PAR, dom, flt, flags, W, tabs, st, ist, why):
     (x, T, h, f0, y_prev, y_last, peaks, lpeak, thr_c, thr, T_end, max_step, rtol, atol,
      sT, Ybuf, scal) = st
     over, halt, k_next, n_grid, n_tot, max_steps, steps, rejected, nfev, n_events, off = ist
-    (K, XI, X1, XM, Bv, U, R, E1, EM, f1, fm, SV1, SVm, MV1, MVm, ht, err, wv, alive,
-     Cw, PARw, MCw, domw, opw, Xw, take, rowk) = W
+    (K, XI, X1, XM, Bv, U, R, E1, EM, f1, fm, SV1, SVm, MV1, MVm,
+     ACC, SS, ht, err, bad, wv, alive, take, rowk,
+     Cw, PARw, MCw, domw, opw,
+     Xw, Hw, Tw, Pw, Yp, LPw,
+     atw, rtw, thw, Tew, msw, bitw, o0w, o1w, ovw, tcw, wq) = W
     runaway, end_rtol, sample_rtol, keep = scal[0], scal[1], scal[2], scal[3] != 0.0
     sizes = G[-1]
     n_sig, n_int, ns, m_Dop, amps = sizes[0], sizes[2], sizes[8], sizes[6], G[8]
     n_amp = amps.shape[0]
     nw = act.shape[0]
     for j in range(nw):
-        wv[j] = act[j]
+        wv[j], alive[j] = act[j], True
         why[act[j]] = 0
-        alive[j] = True
-    gathered = False
     for it in range(it_max + 1):
         # ---- who steps: not at the end, the budget not spent (the batch's own tests)
         live = 0
@@ -199,7 +205,7 @@ def _steps(act, it_max, G, C, MC, PAR, dom, flt, flags, W, tabs, st, ist, why):
             if not alive[j]:
                 continue
             v = wv[j]
-            if not T[v] < T_end[v] * (1 - end_rtol):
+            if not (T[v] if it == 0 else Tw[j]) < T_end[v] * (1 - end_rtol):
                 why[v] = END
             elif steps[v] + rejected[v] + n_events[v] > max_steps[v]:
                 why[v] = BUDGET
@@ -209,9 +215,19 @@ def _steps(act, it_max, G, C, MC, PAR, dom, flt, flags, W, tabs, st, ist, why):
                 live += 1
                 continue
             alive[j] = False
-        if not live:
-            break
-        if not gathered or live < WORK_FILL * nw:   # ---- the work columns gathered anew
+        if it == 0 or live < WORK_FILL * nw or not live:
+            # ---- the work columns' state back to the variants, then gathered anew
+            for j in range(nw if it else 0):
+                v = wv[j]
+                T[v], h[v] = Tw[j], Hw[j]
+                for i in range(n_int):
+                    x[v, i], f0[v, i] = Xw[i, j], K[0, i, j]
+                for i in range(n_sig):
+                    peaks[v, i], y_prev[v, i], y_last[v, i] = Pw[i, j], Yp[i, j], Yp[i, j]
+                for a in range(n_amp):
+                    lpeak[v, a] = LPw[a, j]
+            if not live:
+                break
             jn = 0
             for j in range(nw):
                 if alive[j]:
@@ -236,157 +252,171 @@ def _steps(act, it_max, G, C, MC, PAR, dom, flt, flags, W, tabs, st, ist, why):
                         domw[q, d, j] = dom[q, d, v]
                 for i in range(n_int):
                     opw[i, j] = flt[v, 2 * ns + i]
-            gathered = True
+                    Xw[i, j], K[0, i, j] = x[v, i], f0[v, i]
+                for i in range(n_sig):
+                    Pw[i, j], Yp[i, j] = peaks[v, i], y_prev[v, i]
+                for a in range(n_amp):
+                    LPw[a, j], ovw[a, j], tcw[a, j] = lpeak[v, a], over[v, a], thr_c[v, a]
+                for s in range(ns):
+                    bitw[s, j], o0w[s, j], o1w[s, j] = flags[v, s], flt[v, s], flt[v, ns + s]
+                Tw[j], Hw[j], atw[j], rtw[j], thw[j] = T[v], h[v], atol[v], rtol[v], thr[v]
+                Tew[j], msw[j] = T_end[v], max_step[v]
         for j in range(nw):
-            v = wv[j]
-            ht[j] = min(h[v], max_step[v], T_end[v] - T[v])
-            for i in range(n_int):
-                Xw[i, j] = x[v, i]
-                K[0, i, j] = f0[v, i]
+            ht[j] = min(Hw[j], msw[j], Tew[j] - Tw[j])
         # ---- the Dormand-Prince step (dopri.dp_step), over every work column
         for s in range(1, 6):
-            for i in range(n_int):
-                for j in range(nw):
-                    acc = 0.0
-                    for q in range(s):
-                        acc += (ht[j] * SR[s, q]) * K[q, i, j]
-                    XI[i, j] = Xw[i, j] + acc
+            _weighted(K, s, SR[s], ht, Xw, ACC, XI, nw, n_int)
             _base(G, Cw, PARw, nw, XI, Bv, U, R)
             _apply(G, m_Dop, Cw, nw, Bv, K[s], 0)
-        for i in range(n_int):
-            for j in range(nw):
-                acc = 0.0
-                for q in range(6):
-                    acc += (ht[j] * SR[6, q]) * K[q, i, j]
-                X1[i, j] = Xw[i, j] + acc
+        _weighted(K, 6, SR[6], ht, Xw, ACC, X1, nw, n_int)
         _point(G, Cw, MCw, PARw, opw, nw, X1, Bv, U, R, E1, f1, SV1, MV1)
         for i in range(n_int):
             K[6, i, :nw] = f1[i, :nw]
         # ---- its error (dopri.StepControl.error); a rejected step is retried next time
+        ss = SS[:nw]
+        ss[:] = 0.0
+        for i in range(n_int):
+            acc = ACC[:nw]
+            acc[:] = 0.0
+            for q in range(7):
+                c, k = E_[q], K[q, i]
+                for j in range(nw):
+                    acc[j] += c * k[j]
+            x0, x1 = Xw[i], X1[i]
+            for j in range(nw):
+                e = ht[j] * acc[j] / (atw[j] + rtw[j] * max(abs(x0[j]), abs(x1[j])))
+                ss[j] += e * e
         n_ok = 0
         for j in range(nw):
+            err[j] = np.sqrt(ss[j] / n_int)
             if not alive[j]:
                 continue
-            v = wv[j]
-            ss = 0.0
-            for i in range(n_int):
-                acc = 0.0
-                for q in range(7):
-                    acc += E_[q] * K[q, i, j]
-                e = ht[j] * acc / (atol[v] + rtol[v] * max(abs(Xw[i, j]), abs(X1[i, j])))
-                ss += e * e
-            err[j] = np.sqrt(ss / n_int)
             if err[j] <= 1.0:
                 n_ok += 1
                 continue
+            v = wv[j]
             h_retry = _shrunk(ht[j], err[j])
-            if _too_small(h_retry, T[v]):
+            if _too_small(h_retry, Tw[j]):
                 why[v] = 14
                 alive[j] = False
                 continue
             rejected[v] += 1
             nfev[v] += 6
-            h[v] = h_retry
+            Hw[j] = h_retry
         if not n_ok:
             continue
         # ---- the middle (dopri.dense_mid) and the checks at both points
-        for i in range(n_int):
-            for j in range(nw):
-                acc = 0.0
-                for q in range(7):
-                    acc += K[q, i, j] * PM[q]
-                XM[i, j] = Xw[i, j] + ht[j] * acc
+        _weighted(K, 7, PM, ht, Xw, ACC, XM, nw, n_int)
         _point(G, Cw, MCw, PARw, opw, nw, XM, Bv, U, R, EM, fm, SVm, MVm)
+        for j in range(nw):
+            bad[j] = not (alive[j] and err[j] <= 1.0)
+        _check(G, nw, EM, SVm, MVm, bitw, o0w, o1w, domw, runaway, bad)
+        _check(G, nw, E1, SV1, MV1, bitw, o0w, o1w, domw, runaway, bad)
+        for a in range(n_amp):       # (compiled._advance's overload tests)
+            s = amps[a]
+            em, e1, yp, ov, lp, tc = EM[s], E1[s], Yp[s], ovw[a], LPw[a], tcw[a]
+            for j in range(nw):
+                bm, c = abs(em[j]), abs(e1[j])
+                if ov[j]:
+                    if bm <= thw[j] or c <= thw[j] or (bm > abs(yp[j]) and bm >= c):
+                        bad[j] = True
+                    elif halt[wv[j]] and max(lp[j], bm, c) > tc[j]:
+                        bad[j] = True
+                elif bm > thw[j] or c > thw[j]:
+                    bad[j] = True
         max_rows = 0
         for j in range(nw):
             take[j] = False
             if not alive[j] or not err[j] <= 1.0:
                 continue
             v = wv[j]
-            cause = _clear(G, j, v, EM, SVm, MVm, flt, flags, domw, runaway)
-            if not cause:
-                cause = _clear(G, j, v, E1, SV1, MV1, flt, flags, domw, runaway)
-            if not cause:
-                for a in range(n_amp):
-                    s = amps[a]
-                    bm, c = abs(EM[s, j]), abs(E1[s, j])
-                    if over[v, a]:
-                        if bm <= thr[v] or c <= thr[v] or (bm > abs(y_prev[v, s]) and bm >= c):
-                            cause = 11
-                        elif halt[v] and max(lpeak[v, a], bm, c) > thr_c[v, a]:
-                            cause = 11
-                    elif bm > thr[v] or c > thr[v]:
-                        cause = 11
-            if not cause:
-                j_end, end_row = _due_rows(k_next[v], n_tot[v], n_grid[v], sT[v], T_end[v],
-                                           T[v] + ht[j])
-                if end_row:
-                    cause = 12
-            if cause:
-                why[v] = cause
+            if bad[j]:
+                why[v] = 10
                 alive[j] = False
                 continue
-            # ---- taken: peaks (batchstep.BatchStepper._quiet)
+            j_end, end_row = _due_rows(k_next[v], n_tot[v], n_grid[v], sT[v], Tew[j],
+                                       Tw[j] + ht[j])
+            if end_row:
+                why[v] = 12
+                alive[j] = False
+                continue
             take[j] = True
             rowk[j] = j_end
             max_rows = max(max_rows, j_end - k_next[v])
             nfev[v] += 7
-            for a in range(n_amp):
-                if over[v, a]:
-                    s = amps[a]
-                    lpeak[v, a] = max(lpeak[v, a], abs(EM[s, j]), abs(E1[s, j]))
-            for i in range(n_sig):
-                peaks[v, i] = max(peaks[v, i], abs(EM[i, j]), abs(E1[i, j]))
-        # ---- the samples inside the steps taken (BatchStepper._samples), rank by rank
+        # ---- the steps taken: peaks (batchstep.BatchStepper._quiet)
+        for a in range(n_amp):
+            s = amps[a]
+            em, e1, ov, lp = EM[s], E1[s], ovw[a], LPw[a]
+            for j in range(nw):
+                if take[j] and ov[j]:
+                    lp[j] = max(lp[j], abs(em[j]), abs(e1[j]))
+        for i in range(n_sig):
+            em, e1, pw = EM[i], E1[i], Pw[i]
+            for j in range(nw):
+                if take[j]:
+                    pw[j] = max(pw[j], abs(em[j]), abs(e1[j]))
+        # ---- the samples inside them (BatchStepper._samples), rank by rank
         for rank in range(max_rows):
             n_s = 0
             for j in range(nw):
+                bad[j] = False
                 if not take[j]:
                     continue
                 v = wv[j]
                 kr = k_next[v] + rank
                 if kr >= rowk[j]:
                     continue
-                T1 = T[v] + ht[j]
+                T1 = Tw[j] + ht[j]
                 if abs(kr * sT[v] - T1) <= sample_rtol * max(1.0, T1):   # the end: y1
                     if keep:
                         for i in range(n_sig):
                             Ybuf[off[v] + kr, i] = E1[i, j]
                     continue
-                _dense(PD, K, Xw, ht, j, (kr * sT[v] - T[v]) / ht[j], XM, n_int)
+                th = (kr * sT[v] - Tw[j]) / ht[j]
+                for q in range(7):
+                    wq[q] = PD[q, 0] * th + PD[q, 1] * th ** 2 + PD[q, 2] * th ** 3 \
+                        + PD[q, 3] * th ** 4
+                for i in range(n_int):
+                    acc = 0.0
+                    for q in range(7):
+                        acc += K[q, i, j] * wq[q]
+                    XM[i, j] = Xw[i, j] + ht[j] * acc
+                bad[j] = True           # (this column has a sample at this rank)
                 n_s += 1
             if not n_s:
                 continue
             _base(G, Cw, PARw, nw, XM, Bv, U, R)
             _apply(G, sizes[4], Cw, nw, Bv, EM, 0)
-            for j in range(nw):
-                if not take[j]:
-                    continue
-                v = wv[j]
-                kr = k_next[v] + rank
-                T1 = T[v] + ht[j]
-                if kr >= rowk[j] or abs(kr * sT[v] - T1) <= sample_rtol * max(1.0, T1):
-                    continue
-                for i in range(n_sig):
-                    peaks[v, i] = max(peaks[v, i], abs(EM[i, j]))
-                if keep:
-                    for i in range(n_sig):
-                        Ybuf[off[v] + kr, i] = EM[i, j]
+            for i in range(n_sig):
+                em, pw = EM[i], Pw[i]
+                for j in range(nw):
+                    if bad[j]:
+                        pw[j] = max(pw[j], abs(em[j]))
+            if keep:
+                for j in range(nw):
+                    if bad[j]:
+                        v = wv[j]
+                        for i in range(n_sig):
+                            Ybuf[off[v] + k_next[v] + rank, i] = EM[i, j]
         # ---- the new state
         for j in range(nw):
-            if not take[j]:
-                continue
-            v = wv[j]
-            k_next[v] = max(k_next[v], rowk[j])
-            h[v] = _grown(ht[j], err[j])
-            T[v] = T[v] + ht[j]
-            for i in range(n_int):
-                x[v, i] = X1[i, j]
-                f0[v, i] = K[6, i, j]
-            for i in range(n_sig):
-                y_prev[v, i] = E1[i, j]
-                y_last[v, i] = E1[i, j]
-            steps[v] += 1
+            if take[j]:
+                v = wv[j]
+                k_next[v] = max(k_next[v], rowk[j])
+                Hw[j] = _grown(ht[j], err[j])
+                Tw[j] = Tw[j] + ht[j]
+                steps[v] += 1
+        for i in range(n_int):
+            xw, x1, k0, k6 = Xw[i], X1[i], K[0, i], K[6, i]
+            for j in range(nw):
+                if take[j]:
+                    xw[j], k0[j] = x1[j], k6[j]
+        for i in range(n_sig):
+            yp, e1 = Yp[i], E1[i]
+            for j in range(nw):
+                if take[j]:
+                    yp[j] = e1[j]
     return 0
 
 
@@ -454,14 +484,18 @@ class BatchFast:
         self.C = None
         n_sig, n_int = bc.n_sig, bc.n_int
         n_ext = n_sig + bc.n_nl + n_int
-        z = (lambda *shape: np.zeros(shape))
-        n_dom, n_s = self.dom.shape[1], max(bc.n_surf, 1)
+        z = (lambda *shape, t=float: np.zeros(shape, dtype=t))
+        n_dom, n_s, n_amp, ns = self.dom.shape[1], max(bc.n_surf, 1), len(sp.amps), bc.n_surf
         self.W = [z(7, n_int, B), z(n_int, B), z(n_int, B), z(n_int, B), z(bc.n_base, B),
                   z(self.n_u, B), z(self.n_regs, B), z(n_ext, B), z(n_ext, B), z(n_int, B),
-                  z(n_int, B), z(n_s, B), z(n_s, B), z(n_dom, B), z(n_dom, B), z(B), z(B),
-                  np.zeros(B, dtype=np.int64), np.zeros(B, dtype=bool), None,
-                  z(*self.PAR.shape), z(*self.MC.shape), z(*self.dom.shape), z(n_int, B),
-                  z(n_int, B), np.zeros(B, dtype=bool), np.zeros(B, dtype=np.int64)]
+                  z(n_int, B), z(n_s, B), z(n_s, B), z(n_dom, B), z(n_dom, B),
+                  z(B), z(B), z(B), z(B), z(B, t=bool), z(B, t=np.int64), z(B, t=bool),
+                  z(B, t=bool), z(B, t=np.int64),
+                  None, z(*self.PAR.shape), z(*self.MC.shape), z(*self.dom.shape),
+                  z(n_int, B),
+                  z(n_int, B), z(B), z(B), z(n_sig, B), z(n_sig, B), z(n_amp, B),
+                  z(B), z(B), z(B), z(B), z(B), z(ns, B, t=bool), z(ns, B), z(ns, B),
+                  z(n_amp, B, t=bool), z(n_amp, B), z(7)]
         self.why = np.zeros(B, dtype=np.int64)
         self.thr_c = np.ascontiguousarray(sp.lamps.thr_c, dtype=float)
         self.amps = np.ascontiguousarray(sp.amps, dtype=np.int64)
@@ -523,7 +557,7 @@ class BatchFast:
         self.G = (lv, mp, ptr, src, crow, np.array(self.code, dtype=np.int64).reshape(-1, 9),
                   self.parts, self.tape, self.amps, sizes)
         self.C = bc.coef_block
-        self.W[19] = np.zeros_like(self.C)      # (its work columns)
+        self.W[24] = np.zeros_like(self.C)      # (its work columns)
 
     def advance(self, sp, r):
         """Take the quiet steps of the variants r of the stepper sp, each until its first
