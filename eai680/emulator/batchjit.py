@@ -69,7 +69,7 @@ def _apply(G, m, C, nw, vals, out, at):
                 o[j] += c[j] * s[j]
 
 
-@partial(_jit, inline="always")
+@_jit
 def _base(G, C, PAR, nw, X, Bv, U, R):
     """The base values Bv at states X, per work column (Circuit.base, each variant on its
     own maps): +1, the states, each level's ports and the laws' TAPE."""
@@ -117,7 +117,7 @@ def _base(G, C, PAR, nw, X, Bv, U, R):
                 Bv[out0 + i, :nw] = R[out_reg, :nw]
 
 
-@partial(_jit, inline="always")
+@_jit
 def _point(G, C, MC, PAR, opw, nw, X, Bv, U, R, E, f, SV, MV):
     """Everything the checks read at states X: E = [y, aux, rd] (the batch's surfaces'
     sources), f = rd * opmask, the surface values SV (without their offsets) and the
@@ -138,7 +138,7 @@ def _point(G, C, MC, PAR, opw, nw, X, Bv, U, R, E, f, SV, MV):
     _apply(G, sizes[9], MC, nw, E, MV, 0)
 
 
-@partial(_jit, inline="always")
+@_jit
 def _check(G, nw, E, SV, MV, bitw, o0w, o1w, domw, runaway, bad):
     """bad[j] set where something at the point (E, SV, MV) is the numpy batch's to decide:
     a surface off its bit, an output not finite or past runaway, a domain margin not
@@ -161,7 +161,7 @@ def _check(G, nw, E, SV, MV, bitw, o0w, o1w, domw, runaway, bad):
             bad[j] |= on[j] != 0.0 and not sg[j] * (sc[j] * m[j]) + of[j] < 0.0
 
 
-@partial(_jit, inline="always")
+@_jit
 def _weighted(K, s_max, coef, ht, X0, ACC, out, nw, n_int):
     """out[i, j] = X0[i, j] + sum_q (ht[j] coef[q]) K[q, i, j] (q < s_max), for the work
     columns j < nw (ACC: scratch)."""
