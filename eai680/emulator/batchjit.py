@@ -189,7 +189,7 @@ def _steps(act, it_max, G, C, MC, PAR, dom, flt, flags, W, tabs, st, ist, why):
      ACC, SS, ht, err, bad, wv, alive, take, rowk,
      Cw, PARw, MCw, domw, opw,
      Xw, Hw, Tw, Pw, Yp, LPw,
-     atw, rtw, thw, Tew, msw, bitw, o0w, o1w, ovw, tcw, wq) = W
+     atw, rtw, thw, Tew, msw, bitw, o0w, o1w, ovw, tcw, wq, hw) = W
     runaway, end_rtol, sample_rtol, keep = scal[0], scal[1], scal[2], scal[3] != 0.0
     sizes = G[-1]
     n_sig, n_int, ns, m_Dop, amps = sizes[0], sizes[2], sizes[8], sizes[6], G[8]
@@ -260,7 +260,7 @@ def _steps(act, it_max, G, C, MC, PAR, dom, flt, flags, W, tabs, st, ist, why):
                 for s in range(ns):
                     bitw[s, j], o0w[s, j], o1w[s, j] = flags[v, s], flt[v, s], flt[v, ns + s]
                 Tw[j], Hw[j], atw[j], rtw[j], thw[j] = T[v], h[v], atol[v], rtol[v], thr[v]
-                Tew[j], msw[j] = T_end[v], max_step[v]
+                Tew[j], msw[j], hw[j] = T_end[v], max_step[v], halt[v]
         for j in range(nw):
             ht[j] = min(Hw[j], msw[j], Tew[j] - Tw[j])
         # ---- the Dormand-Prince step (dopri.dp_step), over every work column
@@ -316,14 +316,10 @@ def _steps(act, it_max, G, C, MC, PAR, dom, flt, flags, W, tabs, st, ist, why):
             s = amps[a]
             em, e1, yp, ov, lp, tc = EM[s], E1[s], Yp[s], ovw[a], LPw[a], tcw[a]
             for j in range(nw):
-                bm, c = abs(em[j]), abs(e1[j])
-                if ov[j]:
-                    if bm <= thw[j] or c <= thw[j] or (bm > abs(yp[j]) and bm >= c):
-                        bad[j] = True
-                    elif halt[wv[j]] and max(lp[j], bm, c) > tc[j]:
-                        bad[j] = True
-                elif bm > thw[j] or c > thw[j]:
-                    bad[j] = True
+                bm, c, th = abs(em[j]), abs(e1[j]), thw[j]
+                bad[j] |= (ov[j] and (bm <= th or c <= th or (bm > abs(yp[j]) and bm >= c)
+                                      or (hw[j] and max(lp[j], bm, c) > tc[j]))) \
+                    or (not ov[j] and (bm > th or c > th))
         max_rows = 0
         for j in range(nw):
             take[j] = False
@@ -479,7 +475,7 @@ class BatchFast:
         self.M_entries = [(r, s, i) for i, (r, s, _) in enumerate(pattern)]
         self.MC = np.zeros((max(len(pattern), 1), B))
         self.dom = np.zeros((4, max(len(self.dom_rows), 1), B))
-        self.seen = np.zeros_like(bc.bits)
+        self.seen = bc.group_block.copy()
         self.fresh = np.ones(B, dtype=bool)         # variants whose laws need refreshing
         self.C = None
         n_sig, n_int = bc.n_sig, bc.n_int
@@ -495,7 +491,7 @@ class BatchFast:
                   z(n_int, B),
                   z(n_int, B), z(B), z(B), z(n_sig, B), z(n_sig, B), z(n_amp, B),
                   z(B), z(B), z(B), z(B), z(B), z(ns, B, t=bool), z(ns, B), z(ns, B),
-                  z(n_amp, B, t=bool), z(n_amp, B), z(7)]
+                  z(n_amp, B, t=bool), z(n_amp, B), z(7), z(B, t=bool)]
         self.why = np.zeros(B, dtype=np.int64)
         self.thr_c = np.ascontiguousarray(sp.lamps.thr_c, dtype=float)
         self.amps = np.ascontiguousarray(sp.amps, dtype=np.int64)
@@ -563,10 +559,14 @@ class BatchFast:
         """Take the quiet steps of the variants r of the stepper sp, each until its first
         step that is not quiet; returns the variants whose next step the batch takes."""
         bc = self.bc
-        moved = self.fresh | (bc.bits != self.seen).any(axis=1)
+        # a law's parameters are its group's numbers and latched state: the arrays the
+        # kind declares in VARIANT, one row of the group block per variant (the others
+        # are the same in every variant: batch.structure), so a variant whose row moved
+        # is refreshed (a flip that latches no group's state moves none)
+        moved = self.fresh | (bc.group_block != self.seen).any(axis=1)
         if moved.any():
             self._refresh(np.flatnonzero(moved))
-            self.seen[:] = bc.bits
+            self.seen[:] = bc.group_block
             self.fresh[:] = False
         if self.C is not bc.coef_block:
             self._structure()
