@@ -25,12 +25,10 @@ ITERATIONS_PER_CALL iterations (the progress bar's turn).
 """
 from __future__ import annotations
 
-from functools import partial
-
 import numpy as np
 
 from . import compiled, dopri, solver
-from .compiled import _jit, END, BUDGET, HANDED_BACK, OPS
+from .compiled import BUDGET, END, OPS
 
 # iterations of every variant's step per call: each call costs a few hundred us of
 # Python (the state's arrays passed in); 256 iterations of the copying system's 1000
@@ -38,8 +36,14 @@ from .compiled import _jit, END, BUDGET, HANDED_BACK, OPS
 ITERATIONS_PER_CALL = 256
 PAUSED = 1                # a variant still quiet when the call's iterations ran out
 
-_grown, _shrunk, _too_small, _due_rows = (compiled._grown, compiled._shrunk,
-                                          compiled._too_small, compiled._due_rows)
+# the rules it shares with the single run's loop (compiled.py's, bound by ``load``), and
+# the functions ``load`` compiles (those in _INLINE inlined where they are called)
+_RULES = ("_grown", "_shrunk", "_too_small", "_due_rows")
+_grown = _shrunk = _too_small = _due_rows = None
+_COMPILED = ("_apply", "_base", "_point", "_check", "_weighted", "_steps")
+_INLINE = ("_apply",)
+_SOURCES = (__file__, *compiled._SOURCES)
+_loaded = False
 _MUL, _ADD, _SUB, _DIV, _MAX, _NEG = (OPS[k] for k in ("mul", "add", "sub", "div", "max",
                                                        "neg"))
 
@@ -53,7 +57,6 @@ _MUL, _ADD, _SUB, _DIV, _MAX, _NEG = (OPS[k] for k in ("mul", "add", "sub", "div
 WORK_FILL = 0.8
 
 
-@partial(_jit, inline="always")
 def _apply(G, m, C, nw, vals, out, at):
     """out[at + r, j] = row r of map m (its entries' coefficients C[crow, j]) applied to
     vals[:, j], j < nw, the entries of a row in their order."""
@@ -69,7 +72,6 @@ def _apply(G, m, C, nw, vals, out, at):
                 o[j] += c[j] * s[j]
 
 
-@_jit
 def _base(G, C, PAR, nw, X, Bv, U, R):
     """The base values Bv at states X, per work column (Circuit.base, each variant on its
     own maps): +1, the states, each level's ports and the laws' TAPE."""
@@ -117,7 +119,6 @@ def _base(G, C, PAR, nw, X, Bv, U, R):
                 Bv[out0 + i, :nw] = R[out_reg, :nw]
 
 
-@_jit
 def _point(G, C, MC, PAR, opw, nw, X, Bv, U, R, E, f, SV, MV):
     """Everything the checks read at states X: E = [y, aux, rd] (the batch's surfaces'
     sources), f = rd * opmask, the surface values SV (without their offsets) and the
@@ -138,7 +139,6 @@ def _point(G, C, MC, PAR, opw, nw, X, Bv, U, R, E, f, SV, MV):
     _apply(G, sizes[9], MC, nw, E, MV, 0)
 
 
-@_jit
 def _check(G, nw, E, SV, MV, bitw, o0w, o1w, domw, runaway, bad):
     """bad[j] set where something at the point (E, SV, MV) is the numpy batch's to decide:
     a surface off its bit, an output not finite or past runaway, a domain margin not
@@ -161,7 +161,6 @@ def _check(G, nw, E, SV, MV, bitw, o0w, o1w, domw, runaway, bad):
             bad[j] |= on[j] != 0.0 and not sg[j] * (sc[j] * m[j]) + of[j] < 0.0
 
 
-@_jit
 def _weighted(K, s_max, coef, ht, X0, ACC, out, nw, n_int):
     """out[i, j] = X0[i, j] + sum_q (ht[j] coef[q]) K[q, i, j] (q < s_max), for the work
     columns j < nw (ACC: scratch)."""
@@ -177,7 +176,6 @@ def _weighted(K, s_max, coef, ht, X0, ACC, out, nw, n_int):
             o[j] = x0[j] + acc[j]
 
 
-@_jit
 def _steps(act, it_max, G, C, MC, PAR, dom, flt, flags, W, tabs, st, ist, why):
     """Quiet steps of the variants act, each on its own clock, in place (see the module
     docstring); why[v]: END, BUDGET, PAUSED or the HANDED_BACK cause per variant of act."""
@@ -476,7 +474,6 @@ class BatchFast:
         self.MC = np.zeros((max(len(pattern), 1), B))
         self.dom = np.zeros((4, max(len(self.dom_rows), 1), B))
         self.seen = bc.group_block.copy()
-        self.fresh = np.ones(B, dtype=bool)         # variants whose laws need refreshing
         self.C = None
         n_sig, n_int = bc.n_sig, bc.n_int
         n_ext = n_sig + bc.n_nl + n_int
@@ -503,6 +500,7 @@ class BatchFast:
         self.n_tot = np.ascontiguousarray(sp.n_tot, dtype=np.int64)
         self.max_steps = np.ascontiguousarray(sp.max_steps, dtype=np.int64)
         self.steps = 0                               # (variant-steps it took)
+        self._refresh(range(B))
 
     def _domain(self, v):
         """Variant v's domain rows: ([(row, source, coefficient)], scale, sign, offset,
@@ -532,7 +530,7 @@ class BatchFast:
             if self.dom_rows:
                 entries, cols = self._domain(v)
                 if [(r, s) for r, s, _ in entries] != [(r, s) for r, s, _ in self.M_entries]:
-                    raise RuntimeError("a variant's domain rows read other signals")
+                    raise _Unsupported("a variant's domain rows read other signals")
                 self.MC[:len(entries), v] = [cf for _, _, cf in entries]
                 self.dom[:, :len(cols), v] = np.array(cols).T
 
@@ -563,11 +561,10 @@ class BatchFast:
         # kind declares in VARIANT, one row of the group block per variant (the others
         # are the same in every variant: batch.structure), so a variant whose row moved
         # is refreshed (a flip that latches no group's state moves none)
-        moved = self.fresh | (bc.group_block != self.seen).any(axis=1)
+        moved = (bc.group_block != self.seen).any(axis=1)
         if moved.any():
             self._refresh(np.flatnonzero(moved))
             self.seen[:] = bc.group_block
-            self.fresh[:] = False
         if self.C is not bc.coef_block:
             self._structure()
         L = sp.lamps
@@ -589,6 +586,31 @@ class BatchFast:
         return act[(w >= 10) | (w == BUDGET)]
 
 
+def load():
+    """Compile the kernel (or read it from numba's cache), after the single run's loop,
+    whose rules it calls."""
+    global _loaded
+    if _loaded:
+        return
+    compiled.load()
+    g = globals()
+    for name in _RULES:
+        g[name] = getattr(compiled, name)
+    compiled.jit_names(g, _COMPILED, _SOURCES, _INLINE)
+    _loaded = True
+
+
 def fast(sp):
-    """The compiled path of a BatchStepper, or None (numba missing or EAI680_JIT=0)."""
-    return BatchFast(sp) if compiled.available() and sp.bc.n_int else None
+    """The compiled path of a BatchStepper (numba loaded), or None where it has none (a
+    circuit without integrators, or domain rows that read other signals in some variant)."""
+    if not sp.bc.n_int:
+        return None
+    load()
+    try:
+        return BatchFast(sp)
+    except _Unsupported:
+        return None
+
+
+class _Unsupported(Exception):
+    """The batch's variants are not all of one form the kernel can take."""

@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import RunFault
-from . import batchjit, dopri
+from . import batchjit, compiled, dopri
 from .dopri import GROW_MAX, ORDER_EXP, SAFETY, SHRINK_MIN
 from .sliding import pushes_back_rows
 from .solver import (DIP_MIN_THETA, DIP_XTOL, EVENT_XTOL, GOLDEN, MAX_EVENT_CASCADE,
@@ -261,7 +261,7 @@ class BatchStepper:
                                                  * np.abs(self.x))) ** 2, axis=1))
             h = np.where(d1 > 0, np.minimum(h, 0.01 / np.where(d1 > 0, d1, 1.0)), h)
         self.h = np.maximum(h, 1e-12 * np.maximum(self.T_end, 1.0))
-        self.fast = batchjit.fast(self)
+        self.fast, jit_asked = None, False
         t0, shown = time.monotonic(), -1.0
         with np.errstate(all="ignore"):
             while True:
@@ -273,6 +273,9 @@ class BatchStepper:
                     continue
                 if not len(r):
                     break
+                if not jit_asked and compiled.wanted(time.monotonic() - t0):
+                    self.fast, jit_asked = batchjit.fast(self), True     # (one rule: the
+                    # single run's, compiled.wanted: from the start, or once it pays)
                 if self.fast is not None:
                     # the quiet steps compiled; the batch takes the steps handed back
                     r = self.fast.advance(self, r)

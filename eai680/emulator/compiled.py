@@ -64,10 +64,10 @@ HANDED_BACK = {10: "a surface, a fault or a domain", 11: "an overload threshold 
 _SOURCES = (__file__, dopri.__file__, solver.__file__)
 
 
-def _cache_dir():
+def _cache_dir(sources=_SOURCES):
     """numba's cache, one per version of the sources the loop compiles (numba itself
     looks only at the file a function is in, not at the files of what it calls)."""
-    digest = hashlib.sha256(b"".join(Path(f).read_bytes() for f in _SOURCES)).hexdigest()[:16]
+    digest = hashlib.sha256(b"".join(Path(f).read_bytes() for f in sources)).hexdigest()[:16]
     root = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     return os.path.join(root, "eai680", f"jit-{digest}")
 
@@ -111,15 +111,23 @@ def load():
     global _numba
     if _numba is not None:
         return
+    _numba = jit_names(globals(), _COMPILED, _SOURCES)
+
+
+def jit_names(g, names, sources, inline=()):
+    """Compile the functions ``names`` of the module globals ``g`` (in place: each name
+    becomes its numba dispatcher), cached by the ``sources`` they are compiled from;
+    those in ``inline`` are inlined where they are called. Returns numba. (This loop's
+    and a sweep's, batchjit.py.)"""
     import numba
-    before, numba.config.CACHE_DIR = numba.config.CACHE_DIR, _cache_dir()
+    before, numba.config.CACHE_DIR = numba.config.CACHE_DIR, _cache_dir(sources)
     try:    # (a dispatcher takes its cache's place when it is made: then put back)
-        g = globals()
-        for name in _COMPILED:
-            g[name] = numba.njit(cache=True, error_model="numpy", nogil=True)(g[name])
+        for name in names:
+            how = {"inline": "always"} if name in inline else {}
+            g[name] = numba.njit(cache=True, error_model="numpy", nogil=True, **how)(g[name])
     finally:
         numba.config.CACHE_DIR = before
-    _numba = numba
+    return numba
 
 
 # ------------------------------------------------------------------ programs
