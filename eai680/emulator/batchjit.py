@@ -1,9 +1,11 @@
 """The compiled fast path of a sweep's batch: the quiet steps of all its variants (optional).
 
 The single run's compiled path (compiled.py) takes one variant's quiet steps at a time;
-over a thousand variants that costs more than the numpy batch (about 6 us a step against
-3 us a variant-step): its evaluation interprets each law's TAPE once per element and
-step, and that dispatch, not the arithmetic, is most of a step. Here every loop runs
+over a thousand variants that would cost more than the numpy batch (measured for the
+copying system: 6.7 us a step, against 3 us a variant-step in numpy): its evaluation
+interprets each law's TAPE once per element and step, and that dispatch, not the
+arithmetic, is most of it (the base values 250 ns, of which 170 the 14 TAPE operations,
+60 the 15 port entries). Here every loop runs
 over the variants innermost, as the numpy batch's arrays do, so each TAPE operation and
 each map entry is decided once for all of them: ``_steps`` is the batch iteration
 (batchstep.BatchStepper._iteration and _quiet) compiled, over the batch's own stacked
@@ -30,9 +32,10 @@ import numpy as np
 from . import compiled, dopri, solver
 from .compiled import BUDGET, END, OPS
 
-# iterations of every variant's step per call: each call costs a few hundred us of
-# Python (the state's arrays passed in); 256 iterations of the copying system's 1000
-# variants take about 0.2 s, so the progress bar and Ctrl-C still answer
+# iterations of every variant's step per call: a call costs about 0.2 ms of Python
+# (measured: 6 ms over the 32 calls of the 1000-variant copying sweep), and 256
+# iterations of its 1000 variants take 0.12 to 0.14 s, so the progress bar and Ctrl-C
+# still answer
 ITERATIONS_PER_CALL = 256
 PAUSED = 1                # a variant still quiet when the call's iterations ran out
 
@@ -44,16 +47,30 @@ _COMPILED = ("_apply", "_base", "_point", "_check", "_weighted", "_steps")
 _INLINE = ("_apply",)
 _SOURCES = (__file__, *compiled._SOURCES)
 _loaded = False
+# the kernel's work arrays, in the order _steps takes them: the evaluation's (the stages
+# K, the states at the stage, end and middle, the base, ports and TAPE registers, [y, aux,
+# rd] at the end and middle, their derivatives, surface and domain rows), per work
+# column (scratch, the step tried, its error, a flag, the variant, still stepping, taken,
+# its last sample row), the gathered numbers (coefficients, TAPE parameters, domain rows
+# and forms, integrator modes), the gathered state (x, h, T, peaks, y at the last step,
+# open excursions' peaks) and settings (atol, rtol, overload, end, max_step, bits, the
+# surfaces' offsets off and on, overloaded, counting threshold), dense weights, halt
+WORK = ("K", "XI", "X1", "XM", "Bv", "U", "R", "E1", "EM", "f1", "fm", "SV1", "SVm", "MV1",
+        "MVm", "ACC", "SS", "ht", "err", "bad", "wv", "alive", "take", "rowk", "Cw", "PARw",
+        "MCw", "domw", "opw", "Xw", "Hw", "Tw", "Pw", "Yp", "LPw", "atw", "rtw", "thw", "Tew",
+        "msw", "bitw", "o0w", "o1w", "ovw", "tcw", "wq", "hw")
 _MUL, _ADD, _SUB, _DIV, _MAX, _NEG = (OPS[k] for k in ("mul", "add", "sub", "div", "max",
                                                        "neg"))
 
 
 # ------------------------------------------------------------------ the kernel
 # The evaluation runs over the work columns 0..nw, contiguous (so the compiler
-# vectorises the loops), column j being variant wv[j]; its coefficients and parameters
-# are the columns of those variants gathered (``_gather``) when fewer than WORK_FILL of
-# the columns still step (the others are computed and ignored: cheaper than gathering at
-# every change, as the numpy batch's active set).
+# vectorises the loops), column j being variant wv[j]: its numbers and its state are
+# gathered there, and its state put back, when fewer than WORK_FILL of the columns still
+# step (the others are computed and ignored, as the numpy batch's active set). Measured
+# on the copying system's 1000 variants, ns per variant-step: 0.6: 700, 0.8: 500-530,
+# 0.9: 490-550, 0.95: 520-550 (the gathers cost little: 128 coefficients a variant);
+# indirect columns (no gather) took 1600, 1200 with only the maps gathered.
 WORK_FILL = 0.8
 
 
@@ -183,7 +200,7 @@ def _steps(act, it_max, G, C, MC, PAR, dom, flt, flags, W, tabs, st, ist, why):
     (x, T, h, f0, y_prev, y_last, peaks, lpeak, thr_c, thr, T_end, max_step, rtol, atol,
      sT, Ybuf, scal) = st
     over, halt, k_next, n_grid, n_tot, max_steps, steps, rejected, nfev, n_events, off = ist
-    (K, XI, X1, XM, Bv, U, R, E1, EM, f1, fm, SV1, SVm, MV1, MVm,
+    (K, XI, X1, XM, Bv, U, R, E1, EM, f1, fm, SV1, SVm, MV1, MVm,    # (WORK)
      ACC, SS, ht, err, bad, wv, alive, take, rowk,
      Cw, PARw, MCw, domw, opw,
      Xw, Hw, Tw, Pw, Yp, LPw,
@@ -415,7 +432,7 @@ def _steps(act, it_max, G, C, MC, PAR, dom, flt, flags, W, tabs, st, ist, why):
 
 
 # ------------------------------------------------------------------ the glue
-def _csr(units, n_rows_of):
+def _csr(units):
     """One CSR (row pointers, sources, coefficient rows) of several maps, their rows one
     after another, and each map's (first row, rows); ``units``: (n_rows, [(row, source,
     coefficient row)]) per map, the entries of a row kept in their order."""
@@ -441,8 +458,8 @@ class BatchFast:
         B, c0 = bc.n_var, bc.circs[0]
         self.tabs = tuple(np.ascontiguousarray(a, dtype=float) for a in
                           (dopri._STAGE_ROWS, dopri.E, dopri._P_MID, dopri.P))
-        # the laws: each call's TAPE (the same code in every variant), its parameters
-        # per variant (``_params``)
+        # the laws: each call's TAPE (the same code in every variant), its parameters a
+        # column per variant (``_refresh``)
         self.calls, self.levels, code_all, parts, row0 = [], [], [], [], 0
         for lvl, ((known, calls), n_ports) in enumerate(zip(bc.layout, bc.port_counts)):
             self.levels.append([lvl, row0, len(self.calls), len(calls)])
@@ -477,18 +494,24 @@ class BatchFast:
         self.C = None
         n_sig, n_int = bc.n_sig, bc.n_int
         n_ext = n_sig + bc.n_nl + n_int
-        z = (lambda *shape, t=float: np.zeros(shape, dtype=t))
         n_dom, n_s, n_amp, ns = self.dom.shape[1], max(bc.n_surf, 1), len(sp.amps), bc.n_surf
-        self.W = [z(7, n_int, B), z(n_int, B), z(n_int, B), z(n_int, B), z(bc.n_base, B),
-                  z(self.n_u, B), z(self.n_regs, B), z(n_ext, B), z(n_ext, B), z(n_int, B),
-                  z(n_int, B), z(n_s, B), z(n_s, B), z(n_dom, B), z(n_dom, B),
-                  z(B), z(B), z(B), z(B), z(B, t=bool), z(B, t=np.int64), z(B, t=bool),
-                  z(B, t=bool), z(B, t=np.int64),
-                  None, z(*self.PAR.shape), z(*self.MC.shape), z(*self.dom.shape),
-                  z(n_int, B),
-                  z(n_int, B), z(B), z(B), z(n_sig, B), z(n_sig, B), z(n_amp, B),
-                  z(B), z(B), z(B), z(B), z(B), z(ns, B, t=bool), z(ns, B), z(ns, B),
-                  z(n_amp, B, t=bool), z(n_amp, B), z(7), z(B, t=bool)]
+        f, i, b = float, np.int64, bool
+        shapes = {   # the kernel's work arrays (WORK), (shape, dtype); Cw: ``_structure``
+            "K": ((7, n_int, B), f), "XI": ((n_int, B), f), "X1": ((n_int, B), f),
+            "XM": ((n_int, B), f), "Bv": ((bc.n_base, B), f), "U": ((self.n_u, B), f),
+            "R": ((self.n_regs, B), f), "E1": ((n_ext, B), f), "EM": ((n_ext, B), f),
+            "f1": ((n_int, B), f), "fm": ((n_int, B), f), "SV1": ((n_s, B), f),
+            "SVm": ((n_s, B), f), "MV1": ((n_dom, B), f), "MVm": ((n_dom, B), f),
+            "ACC": ((B,), f), "SS": ((B,), f), "ht": ((B,), f), "err": ((B,), f),
+            "bad": ((B,), b), "wv": ((B,), i), "alive": ((B,), b), "take": ((B,), b),
+            "rowk": ((B,), i), "PARw": (self.PAR.shape, f), "MCw": (self.MC.shape, f),
+            "domw": (self.dom.shape, f), "opw": ((n_int, B), f), "Xw": ((n_int, B), f),
+            "Hw": ((B,), f), "Tw": ((B,), f), "Pw": ((n_sig, B), f), "Yp": ((n_sig, B), f),
+            "LPw": ((n_amp, B), f), "atw": ((B,), f), "rtw": ((B,), f), "thw": ((B,), f),
+            "Tew": ((B,), f), "msw": ((B,), f), "bitw": ((ns, B), b), "o0w": ((ns, B), f),
+            "o1w": ((ns, B), f), "ovw": ((n_amp, B), b), "tcw": ((n_amp, B), f),
+            "wq": ((7,), f), "hw": ((B,), b)}
+        self.W = [None if k == "Cw" else np.zeros(*shapes[k]) for k in WORK]
         self.why = np.zeros(B, dtype=np.int64)
         self.thr_c = np.ascontiguousarray(sp.lamps.thr_c, dtype=float)
         self.amps = np.ascontiguousarray(sp.amps, dtype=np.int64)
@@ -498,7 +521,6 @@ class BatchFast:
         self.off = np.ascontiguousarray(sp.off if sp.keep else np.zeros(B), dtype=np.int64)
         self.n_grid = np.ascontiguousarray(sp.n_grid, dtype=np.int64)
         self.n_tot = np.ascontiguousarray(sp.n_tot, dtype=np.int64)
-        self.max_steps = np.ascontiguousarray(sp.max_steps, dtype=np.int64)
         self.steps = 0                               # (variant-steps it took)
         self._refresh(range(B))
 
@@ -519,8 +541,8 @@ class BatchFast:
         return entries, cols
 
     def _refresh(self, vs):
-        """The laws' parameters and the domain rows of the variants vs (their bits moved:
-        a kind's latched arrays are among its parameters)."""
+        """The laws' parameters and the domain rows of the variants vs (made anew: a
+        kind's latched arrays are among its parameters)."""
         for v in vs:
             gs = self.bc.circs[v].groups
             for n, _, _, _, _, q0, _, npp, nq, L, k, _ in self.calls:
@@ -542,7 +564,7 @@ class BatchFast:
             at = u.block_slice.start
             units.append((u.n_rows, [(r, s, at + i) for i, (r, s) in enumerate(u.keys)]))
         units.append((len(self.dom_rows), self.M_entries))
-        ptr, src, crow, mp = _csr(units, None)
+        ptr, src, crow, mp = _csr(units)
         n_ports = len(bc.ports)
         lv = np.array([[lvl, row0, c0, nc] for lvl, row0, c0, nc in self.levels],
                       dtype=np.int64).reshape(-1, 4)
@@ -551,7 +573,7 @@ class BatchFast:
         self.G = (lv, mp, ptr, src, crow, np.array(self.code, dtype=np.int64).reshape(-1, 9),
                   self.parts, self.tape, self.amps, sizes)
         self.C = bc.coef_block
-        self.W[24] = np.zeros_like(self.C)      # (its work columns)
+        self.W[WORK.index("Cw")] = np.zeros_like(self.C)      # (its work columns)
 
     def advance(self, sp, r):
         """Take the quiet steps of the variants r of the stepper sp, each until its first
@@ -575,7 +597,7 @@ class BatchFast:
                 setattr(owner, name, np.ascontiguousarray(a))
         st = (sp.x, sp.T, sp.h, sp.f0, sp.y_prev, sp.y_last, sp.peaks, L.peak, self.thr_c,
               sp.thr, sp.T_end, sp.max_step, sp.rtol, sp.atol, sp.sT, self.ybuf, self.scal)
-        ist = (L.over, sp.halt, sp.k_next, self.n_grid, self.n_tot, self.max_steps,
+        ist = (L.over, sp.halt, sp.k_next, self.n_grid, self.n_tot, sp.max_steps,
                sp.steps, sp.rejected, sp.nfev, sp.n_events, self.off)
         act = np.ascontiguousarray(r, dtype=np.int64)
         before = int(sp.steps[act].sum())
