@@ -70,7 +70,7 @@ _MUL, _ADD, _SUB, _DIV, _MAX, _NEG = (OPS[k] for k in ("mul", "add", "sub", "div
 # step (the others are computed and ignored, as the numpy batch's active set). Measured
 # on the copying system's 1000 variants, ns per variant-step: 0.6: 700, 0.8: 500-530,
 # 0.9: 490-550, 0.95: 520-550 (the gathers cost little: 128 coefficients a variant);
-# indirect columns (no gather) took 1600, 1200 with only the maps gathered.
+# read in place (no gather) about 1600, with only the coefficients gathered 1000.
 WORK_FILL = 0.8
 
 
