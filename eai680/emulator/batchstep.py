@@ -28,6 +28,10 @@ handful of events each would cost thousands of extra steps for all of them.
 
 A variant that faults (a square-root input below zero, a step-size underflow, a
 non-finite output) or halts at an overload stops there and is reported; the others go on.
+
+With numba, the quiet steps are taken by a compiled loop (batchjit.py) and this
+stepper takes only the steps it hands back (``run``); which path runs is the single
+run's rule (compiled.wanted, EAI680_JIT).
 """
 from __future__ import annotations
 
