@@ -5,8 +5,10 @@ batch, which takes it as it would have anyway; so each variant's results are tho
 the numpy batch, to rounding (the kernel's sums run in another order). Where rounding
 tips one accept/reject decision the step sequences part by a step and the runs differ
 by the solver's own error, so the tolerance is the sweep's (TOL_MU, tests/test_sweep.py:
-the solver's 1e-6 MU at rtol 1e-8); measured, the largest difference over these sweeps
-is given in each test. Located instants agree within TIME_TOL.
+the solver's 1e-6 MU at rtol 1e-8). Measured: these sweeps take the same steps on both
+paths and agree within 2e-13 MU, events within 3e-14 s; of the 1000-variant copying
+sweep (docs/SWEEPS.md) six variants take one to three steps more or fewer, and its
+peaks and labels agree within 2.3e-8 MU, its located instants within 9e-13 s.
 """
 from __future__ import annotations
 
@@ -20,6 +22,7 @@ from eai680.emulator import batchjit, compiled
 from test_sweep import RAMP_TO_K, SQRT_RAMP, TOL_MU
 
 TIME_TOL = 1e-7          # s of computer time: events, faults, halts, first overloads
+                         # (measured 9e-13 s at most, above)
 
 needs_numba = pytest.mark.skipif(not compiled.available(), reason="numba not installed")
 
@@ -73,7 +76,7 @@ def _assert_alike(ref, got):
 def test_the_copying_sweep_steps_compiled_and_alike(monkeypatch, patches_dir, traces):
     """appendix-c, omega x G_a: nearly every step is the kernel's (the rest: the steps
     with an event, a threshold crossing or the end row), and every row is the numpy
-    batch's (measured: 9e-10 MU at most over its peaks and labels)."""
+    batch's (measured: the same steps, 2e-13 MU)."""
     ref, got, made = _both(monkeypatch, str(patches_dir / "copying_system.patch"),
                            case="appendix-c", vary={"omega": "10:300:3", "G_a": [0.05, 0.2]},
                            until=0.2, traces=traces)
