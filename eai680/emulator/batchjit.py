@@ -101,8 +101,9 @@ def _base(G, C, PAR, nw, X, Bv, U, R):
     for lvl in range(lv.shape[0]):
         _apply(G, lv[lvl, 0], C, nw, Bv, U, lv[lvl, 1])
         for c in range(lv[lvl, 2], lv[lvl, 2] + lv[lvl, 3]):
-            n, out0, t0, nt, out_reg = calls[c, 0], calls[c, 1], calls[c, 2], calls[c, 3], calls[c, 4]
-            q0, pp0, npp, nq = calls[c, 5], calls[c, 6], calls[c, 7], calls[c, 8]
+            n, out0, t0, nt = calls[c, 0], calls[c, 1], calls[c, 2], calls[c, 3]
+            out_reg, q0, pp0, npp, nq = (calls[c, 4], calls[c, 5], calls[c, 6], calls[c, 7],
+                                         calls[c, 8])
             for i in range(n):
                 for k in range(npp):
                     R[k, :nw] = U[parts[pp0 + k] + i, :nw]
