@@ -12,6 +12,7 @@ import math
 import re
 import warnings
 from dataclasses import dataclass, field
+from functools import cached_property
 
 _NOT_ASCII = re.compile(r"[^\x00-\x7f]")
 MAX_EXPR_CHARS = 500  # longer than any real pot grouping; bounds parse cost on junk
@@ -55,9 +56,17 @@ class Expr:
     names: frozenset = field(default_factory=frozenset)
     tree: object = None
 
+    @cached_property
+    def _fn(self):
+        """The tree as one function of the values (made on first use, kept)."""
+        return _compile(self.tree)
+
+    def __getstate__(self):
+        return {k: v for k, v in self.__dict__.items() if k != "_fn"}  # (closures do not pickle)
+
     def evaluate(self, values: dict) -> float:
         try:
-            v = _eval(self.tree, values)
+            v = self._fn(values)
         except ExprError:
             raise
         except ZeroDivisionError:
@@ -167,38 +176,72 @@ def _check(node, names: set, lead: int) -> None:
                     "'a if c else b' and simple functions are allowed here", col)
 
 
-def _eval(node, values: dict):
+def _compile(node):
+    """The function values -> value of a checked tree: each node's rule made once into a
+    closure, so an evaluation walks no tree and asks no node its type (an expression is
+    evaluated once per compile of every variant of a sweep). Its order of evaluation and
+    its errors are the rules' own: operands left to right, a chained comparison and
+    ``a if c else b`` evaluating only what they need."""
     if isinstance(node, ast.Constant):
-        return float(node.value)
+        value = node.value
+
+        def constant(values):
+            return float(value)    # (per evaluation: a huge integer overflows then)
+        return constant
     if isinstance(node, ast.Name):
-        if node.id in CONSTANTS:
-            return CONSTANTS[node.id]
-        try:
-            return values[node.id]
-        except KeyError:
-            raise ExprError(f"unknown name '{node.id}' (expected a parameter)",
-                            getattr(node, "col_offset", 0)) from None
+        name = node.id
+        if name in CONSTANTS:
+            const = CONSTANTS[name]
+            return lambda values: const
+        col = getattr(node, "col_offset", 0)
+
+        def lookup(values):
+            try:
+                return values[name]
+            except KeyError:
+                raise ExprError(f"unknown name '{name}' (expected a parameter)", col) from None
+        return lookup
     if isinstance(node, ast.BinOp):
-        a, b = _eval(node.left, values), _eval(node.right, values)
-        if isinstance(node.op, ast.Pow) and abs(b) > 1e3:
-            raise ExprError("exponent too large", node.col_offset)
-        return _BINOPS[type(node.op)](a, b)
+        left, right, op = _compile(node.left), _compile(node.right), _BINOPS[type(node.op)]
+        if isinstance(node.op, ast.Pow):
+            col = node.col_offset
+
+            def power(values):
+                a, b = left(values), right(values)
+                if abs(b) > 1e3:
+                    raise ExprError("exponent too large", col)
+                return op(a, b)
+            return power
+        return lambda values: op(left(values), right(values))
     if isinstance(node, ast.UnaryOp):
-        v = _eval(node.operand, values)
-        return -v if isinstance(node.op, ast.USub) else v
+        operand = _compile(node.operand)
+        if isinstance(node.op, ast.USub):
+            return lambda values: -operand(values)
+        return operand
     if isinstance(node, ast.Compare):
-        left = _eval(node.left, values)
-        for op, comp in zip(node.ops, node.comparators):
-            right = _eval(comp, values)
-            if not _CMPOPS[type(op)](left, right):
-                return 0.0
-            left = right
-        return 1.0
+        first = _compile(node.left)
+        links = [(_CMPOPS[type(op)], _compile(comp))
+                 for op, comp in zip(node.ops, node.comparators)]
+
+        def compare(values):
+            left = first(values)
+            for op, comp in links:
+                right = comp(values)
+                if not op(left, right):
+                    return 0.0
+                left = right
+            return 1.0
+        return compare
     if isinstance(node, ast.IfExp):
-        return _eval(node.body, values) if _eval(node.test, values) else _eval(node.orelse, values)
+        test, body, orelse = _compile(node.test), _compile(node.body), _compile(node.orelse)
+        return lambda values: body(values) if test(values) else orelse(values)
     if isinstance(node, ast.Call):
-        return FUNCTIONS[node.func.id](*[_eval(a, values) for a in node.args])
-    raise ExprError("unsupported expression")  # unreachable: _check rejects it
+        fn, args = FUNCTIONS[node.func.id], [_compile(a) for a in node.args]
+        return lambda values: fn(*[a(values) for a in args])
+
+    def unsupported(values):
+        raise ExprError("unsupported expression")  # unreachable: _check rejects it
+    return unsupported
 
 
 def evaluate_all(exprs: dict, base: dict | None = None) -> tuple[dict, dict]:
@@ -211,22 +254,26 @@ def evaluate_all(exprs: dict, base: dict | None = None) -> tuple[dict, dict]:
     errors: dict = {}
     state: dict = {}
 
-    def visit(name, stack):
+    path: list = []     # the names being evaluated, outermost first
+
+    def visit(name):
         if name in values and name not in exprs:
             return True
         if state.get(name) == "done":
             return name in values
         if state.get(name) == "busy":
-            cyc = stack[stack.index(name):] + [name]
+            cyc = path[path.index(name):] + [name]
             for n in cyc[:-1]:
                 errors.setdefault(n, ExprError("parameters refer to each other in a circle: "
                                                + " -> ".join(cyc)))
             return False
         state[name] = "busy"
         ok = True
+        path.append(name)
         for dep in sorted(exprs[name].names):
             if dep in exprs:
-                ok = visit(dep, stack + [name]) and ok
+                ok = visit(dep) and ok
+        path.pop()
         state[name] = "done"
         if not ok or name in errors:
             errors.setdefault(name, ExprError(f"'{name}' depends on a parameter with an error"))
@@ -239,5 +286,5 @@ def evaluate_all(exprs: dict, base: dict | None = None) -> tuple[dict, dict]:
         return True
 
     for n in exprs:
-        visit(n, [])
+        visit(n)
     return values, errors

@@ -8,6 +8,7 @@ and ranges are the table in settings.py.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 from ..errors import Diagnostic, UsageError
 from . import settings
@@ -18,6 +19,9 @@ from .patchfile import MACHINE, PARAMETER, POT, NAME_RE, Patch
 #: the Python API's keyword arguments (an API user never typed "--set").
 CLI_WORDS = {"set": "--set", "case": "--case NAME", "until": "--until"}
 API_WORDS = {"set": "set", "case": "case=NAME", "until": "until="}
+#: How many patches' [parameters] values _base_params keeps: a sweep compiles one patch
+#: again and again (evaluating them was 30 of the 800 us of a copying-system compile)
+BASE_PARAMS_KEPT = 8
 
 
 @dataclass
@@ -37,6 +41,13 @@ class Values:
         """' (x0 from --set x0)' for the overridden parameters among ``names``."""
         hit = [f"{n} from {self.overridden[n]}" for n in sorted(names) if n in self.overridden]
         return f" ({', '.join(hit)})" if hit else ""
+
+
+@lru_cache(maxsize=BASE_PARAMS_KEPT)
+def _base_params(assignments) -> dict:
+    """The [parameters] alone, evaluated (read only): a function of the (name, Expr)
+    pairs, which are immutable, so kept for the next compile of the same patch."""
+    return evaluate_all(dict(assignments))[0]
 
 
 class Overrides(dict):
@@ -206,7 +217,8 @@ class _Resolver:
             if a.expr is None or self.mwhere[a.name] == base[a.name]:
                 continue       # not replaced: checked as this configuration's own value
             if base_params is None:
-                base_params, _ = evaluate_all({b.name: b.expr for b in self.patch.parameters})
+                base_params = _base_params(tuple((b.name, b.expr) for b in
+                                                 self.patch.parameters))
             try:
                 v = a.expr.evaluate(base_params)
             except ExprError:
