@@ -33,7 +33,7 @@ import copy
 import numpy as np
 
 from ..blocks.kind import ONE
-from .circuit import Circuit, Regime, Rows
+from .circuit import Circuit, Regime, Rows, latch_many
 
 
 def structure(model, circ):
@@ -258,16 +258,25 @@ class BatchCircuit:
                 entries.append((r, src - n + self.n_nl, c))
         return Rows(rows.n_rows, entries)
 
-    def set_bits(self, v, bits):
-        """Latch variant v's regime bits (its own Circuit condenses; the batch copies)."""
+    def condense(self, vs, bits):
+        """Latch the regime bits[j] in the circuit of each variant vs[j], each regime
+        condensed once for all the variants that latch it (circuit.latch_many): {variant:
+        its maps}, for ``set_bits`` to copy into the batch."""
+        return {vs[j]: rows for j, rows in latch_many([self.circs[v] for v in vs], bits)}
+
+    def set_bits(self, v, bits, rows=None):
+        """Latch variant v's regime bits (its own Circuit condenses; the batch copies),
+        or copy the maps ``condense`` made for it (``rows``; its circuit has latched)."""
         c = self.circs[v]
-        c.set_bits(bits)
+        if rows is None:
+            c.set_bits(bits)
+            rows = c.reg.batch_rows()
         self.version += 1
         self.bits[v] = c.bits
-        if [n for n, _ in c.reg.port_entries] != self.port_counts:
+        if [r.n_rows for r in rows[:-3]] != self.port_counts:
             raise RuntimeError("a regime whose groups read other ports than the batch's")
-        for u, rows in zip(self.maps, c.reg.batch_rows()):
-            u.put(v, rows)
+        for u, r in zip(self.maps, rows):
+            u.put(v, r)
         if not all(u.packed for u in self.maps):
             self._pack()
         for gb, gv in zip((g for gs in self.groups for g in gs), c.all_groups):

@@ -572,15 +572,18 @@ class BatchStepper:
             has = flip.any(axis=1)
             if not has.any():
                 return
-            for j in np.flatnonzero(has):
+            js = np.flatnonzero(has)
+            was_ic = {v: bc.resetting(v) for v in live[js]}
+            rows = bc.condense(live[js], bits[js] ^ flip[js])
+            for j in js:
                 v = live[j]
                 model = bc.models[v]
                 for k in np.flatnonzero(flip[j]):
                     s = model.surfaces[k]
                     self.events[v].append((float(self.T[v]), s.owner, s.name,
                                            not bool(bits[j, k])))
-                was = bc.resetting(v)
-                bc.set_bits(v, bits[j] ^ flip[j])
+                was = was_ic[v]
+                bc.set_bits(v, None, rows[v])
                 now = bc.resetting(v)
                 for i in np.flatnonzero(was & ~now):
                     # leaving IC: the integrator starts from the value its output held

@@ -24,6 +24,7 @@ Arrays use the last axis for signals, so a leading batch axis is possible for th
 from __future__ import annotations
 
 import copy
+from itertools import chain
 from operator import itemgetter
 
 import numpy as np
@@ -197,17 +198,24 @@ def _over(row, sub):
     return acc
 
 
-def _entries(rows):
+def _entries(rows, n=None):
     """(row, source, coefficient) arrays of rows given as {source: coefficient} dicts.
     (One loop filling three lists: the fewest Python operations per entry, which is what
-    a regime's condensation costs.)"""
+    a regime's condensation costs.) With ``n``, the coefficients are numbers or arrays
+    over n circuits (Stacked) and come out (entries, n)."""
     at, src, coef = [], [], []
     for i, r in enumerate(rows):
         for s, c in r.items():
             at.append(i)
             src.append(s)
             coef.append(c)
-    return np.array(at, dtype=int), np.array(src, dtype=int), np.array(coef, dtype=float)
+    at, src = np.array(at, dtype=int), np.array(src, dtype=int)
+    if n is None:
+        return at, src, np.array(coef, dtype=float)
+    C = np.empty((len(coef), n))
+    for k, c in enumerate(coef):
+        C[k] = c
+    return at, src, C
 
 
 def _product(lmap):
@@ -236,14 +244,53 @@ class Regime:
     def __init__(self, circ, bits):
         self.bits = bits
         self.compiled = None   # its program for the compiled fast path (compiled.py)
-        self.opmask = np.array([el.operating(bits) for el in circ.m.integrators], dtype=float)
-        self.ic_active = circ.resetting(bits)
+        self.opmask, self.ic_active = circ.modes(bits)
         self._lin = None
+        port_rows, f_rows, d_rows = self._condense(circ, bits, float)
+        self.port_entries, self.steps = [], []
+        for ports, known, calls in port_rows:
+            entries = _entries(ports)
+            self.port_entries.append((len(ports), entries))
+            self.steps.append((linear_map(len(ports), known, entries), known, calls))
+        self.scratch = np.empty(self.n_base)     # the base of a single state (see Circuit.base)
+        self.scratch[0] = 1.0
+        # the single-state evaluation's plan over views of scratch: per level, the
+        # product giving the ports, the known part of b it reads, and per law its picker
+        # and the part of b it fills (the views and bound products made once, not per call)
+        self.single = [(_product(ports), self.scratch[:known],
+                        [(law, pick, several, self.scratch[out])
+                         for law, _, pick, several, out in calls])
+                       for ports, known, calls in self.steps]
+        self.off = np.where(bits, circ.off1, circ.off0)   # the surfaces' offsets
+        # the surfaces at two points [ext_a, ext_b], signed so that a value below 0
+        # disagrees with its latched bit (-g for a clear bit): negating every product and
+        # the offset negates the sums exactly, so the sign test is the one of the values
+        # themselves (``crosses``)
+        sign = np.where(bits, 1.0, -1.0)
+        S = circ.S
+        coef = S.coef * sign[S.row]
+        self.S_pair = Rows(2 * len(bits), circ.S_pair_at + (np.concatenate((coef, coef)),))
+        off = sign * self.off
+        self.off_pair = np.concatenate((off, off))
+        self.f_entries = _entries(f_rows)
+        self.F = sparse_map(circ.n_sig, self.f_entries)
+        self.d_entries = _entries(d_rows)
+        self.D = linear_map(len(d_rows), self.n_base, self.d_entries)
+        self.dop_entries = self._operating(self.d_entries)
+        self.Dop = linear_map(len(d_rows), self.n_base, self.dop_entries)
+        self.dop = _product(self.Dop)
+        self.d = _product(self.D)
+
+    def _condense(self, circ, bits, number):
+        """The walk (see the class docstring): ([(the port rows of a step, how many base
+        values they read, its calls)], the rows of every signal, the rows of the raw
+        integrator inputs), each row {base index: coefficient}. ``number`` makes a held
+        level a coefficient (``float``; the identity for stacked levels, ``Stacked``)."""
         sub = {ONE: {0: 1.0}}
         for i, s in enumerate(circ.int_sig.tolist()):
             sub[s] = {1 + i: 1.0}
         nb = 1 + len(circ.int_sig)
-        self.steps, nl_sig, self.port_entries = [], [], []
+        steps, nl_sig = [], []
         for lin, _, groups in circ.groups:
             for el in lin:
                 sub[el.sig] = _over(el.row(bits), sub)
@@ -263,48 +310,22 @@ class Regime:
                 held = g.held(bits)
                 for i, s in enumerate(g.idx.tolist()):
                     hold = held is not None and held[0][i]
-                    sub[s] = {0: float(held[1][i])} if hold else {nb + i: 1.0}
+                    sub[s] = {0: number(held[1][i])} if hold else {nb + i: 1.0}
                 nl_sig += g.idx.tolist()
                 nb += n
             if calls:
-                known = calls[0][4].start
-                entries = _entries(ports)
-                self.port_entries.append((len(ports), entries))
-                self.steps.append((linear_map(len(ports), known, entries), known, calls))
+                steps.append((ports, calls[0][4].start, calls))
         self.n_base = nb
         self.F_rows = circ.n_sig
-        self.scratch = np.empty(nb)     # the base of a single state (see Circuit.base)
-        self.scratch[0] = 1.0
-        # the single-state evaluation's plan over views of scratch: per level, the
-        # product giving the ports, the known part of b it reads, and per law its picker
-        # and the part of b it fills (the views and bound products made once, not per call)
-        self.single = [(_product(ports), self.scratch[:known],
-                        [(law, pick, several, self.scratch[out])
-                         for law, _, pick, several, out in calls])
-                       for ports, known, calls in self.steps]
         self.x_at, self.nl_at = slice(1, 1 + len(circ.int_sig)), slice(1 + len(circ.int_sig), nb)
         self.nl_sig = np.array(nl_sig, dtype=int)
-        self.off = np.where(bits, circ.off1, circ.off0)   # the surfaces' offsets
-        # the surfaces at two points [ext_a, ext_b], signed so that a value below 0
-        # disagrees with its latched bit (-g for a clear bit): negating every product and
-        # the offset negates the sums exactly, so the sign test is the one of the values
-        # themselves (``crosses``)
-        sign = np.where(bits, 1.0, -1.0)
-        S = circ.S
-        coef = S.coef * sign[S.row]
-        self.S_pair = Rows(2 * len(bits), circ.S_pair_at + (np.concatenate((coef, coef)),))
-        off = sign * self.off
-        self.off_pair = np.concatenate((off, off))
-        self.f_entries = _entries([sub[s] for s in range(circ.n_sig)])
-        self.F = sparse_map(circ.n_sig, self.f_entries)
-        d = [_over(el.d_row(), sub) for el in circ.m.integrators]
-        self.d_entries = _entries(d)
-        self.D = linear_map(len(d), nb, self.d_entries)
-        on = self.opmask[self.d_entries[0]] != 0      # (D's entries of integrators that integrate)
-        self.dop_entries = tuple(a[on] for a in self.d_entries)
-        self.Dop = linear_map(len(d), nb, self.dop_entries)
-        self.dop = _product(self.Dop)
-        self.d = _product(self.D)
+        return (steps, [sub[s] for s in range(circ.n_sig)],
+                [_over(el.d_row(), sub) for el in circ.m.integrators])
+
+    def _operating(self, d_entries):
+        """D's entries of the integrators that integrate: Dop's."""
+        on = self.opmask[d_entries[0]] != 0
+        return tuple(a[on] for a in d_entries)
 
     def batch_rows(self):
         """Its maps as Rows, for a sweep's batch to stack per variant: per step the port
@@ -326,6 +347,155 @@ class Regime:
             self._lin = [Rows(len(lin), condense(lin, self.bits)) if lin else None
                          for lin, _, _ in circ.groups]
         return self._lin
+
+
+class Stacked(Regime):
+    """One latched regime condensed for several circuits of one structure at once (a
+    sweep's variants that latch the same bits): the walk of ``Regime`` run once, over
+    the circuits' rows stacked (``_Stack``), each coefficient an array over the circuits.
+    The walk's multiply-adds are elementwise, in the same order, so each circuit's
+    coefficients are those its own condensation gives, bit for bit. Only the entries
+    are made (``port_entries``, ``f_entries``, ``d_entries``, ``dop_entries``:
+    coefficients (entries, circuits)), not the single-state maps; ``rows(j)`` are
+    circuit j's maps as ``Regime.batch_rows`` gives them."""
+
+    def __init__(self, circs, bits, modes):
+        self.bits = bits
+        self.opmask, self.ic_active = modes
+        n = len(circs)
+        port_rows, f_rows, d_rows = self._condense(_Stack(circs), bits, _same)
+        self.port_entries = [(len(p), _entries(p, n)) for p, _, _ in port_rows]
+        self.f_entries = _entries(f_rows, n)
+        self.d_entries = _entries(d_rows, n)
+        self.dop_entries = self._operating(self.d_entries)
+
+    def rows(self, j):
+        """Circuit j's maps as Rows (Regime.batch_rows)."""
+        n_int = len(self.opmask)
+        maps = [(n, e) for n, e in self.port_entries] + [
+            (self.F_rows, self.f_entries), (n_int, self.d_entries), (n_int, self.dop_entries)]
+        return [Rows(n, (row, src, coef[:, j])) for n, (row, src, coef) in maps]
+
+
+def _same(x):
+    return x
+
+
+class Mismatch(Exception):
+    """Circuits whose rows read other sources: they cannot share one walk."""
+
+
+def _stack(rows):
+    """One row [(source, coefficients over the circuits)] from the same row of several
+    circuits, which must read the same sources in the same order (else Mismatch)."""
+    n, first = len(rows), rows[0]
+    srcs = tuple(s for s, _ in first)
+    flat = list(chain.from_iterable(rows))
+    if not flat:
+        return []
+    sources, coefs = zip(*flat)
+    # (every row as long as the first and the sources the first's, repeated: the same)
+    if any(len(r) != len(first) for r in rows) or sources != srcs * n:
+        raise Mismatch
+    C = np.array(coefs, dtype=float).reshape(n, len(srcs)).T
+    return list(zip(srcs, C))
+
+
+class _StackedElement:
+    """The same element of several circuits, as the walk reads it: its signal, its rows
+    stacked."""
+
+    def __init__(self, els):
+        self.els, self.sig = els, els[0].sig
+
+    def row(self, bits):
+        return _stack([el.row(bits) for el in self.els])
+
+    def d_row(self):
+        return _stack([el.d_row() for el in self.els])
+
+
+class _StackedGroup:
+    """The same nonlinear group of several circuits, as the walk reads it."""
+
+    def __init__(self, gs):
+        self.gs, g = gs, gs[0]
+        self.els, self.idx, self.law = g.els, g.idx, g.law
+
+    def latched_rows(self, regime):
+        fixed = [g.latched_rows(regime) for g in self.gs]
+        if fixed[0] is None:
+            if any(f is not None for f in fixed):
+                raise Mismatch
+            return None
+        if any(list(f) != list(fixed[0]) for f in fixed):
+            raise Mismatch
+        return {s: _stack([f[s] for f in fixed]) for s in fixed[0]}
+
+    def ports(self):
+        each = [g.ports() for g in self.gs]
+        return [[_stack([p[k][i] for p in each]) for i in range(len(port))]
+                for k, port in enumerate(each[0])]
+
+    def held(self, bits):
+        held = [g.held(bits) for g in self.gs]
+        if held[0] is None:
+            if any(h is not None for h in held):
+                raise Mismatch
+            return None
+        if any(h is None or not np.array_equal(h[0], held[0][0]) for h in held):
+            raise Mismatch
+        return held[0][0], np.array([h[1] for h in held], dtype=float).T
+
+
+class _Stack:
+    """Several circuits of one structure as the walk of ``Regime`` reads one."""
+
+    def __init__(self, circs):
+        c0 = circs[0]
+        self.int_sig, self.n_sig = c0.int_sig, c0.n_sig
+        self.groups = []
+        for L, (lin, idx, gs) in enumerate(c0.groups):
+            lins = [c.groups[L][0] for c in circs]
+            self.groups.append(([_StackedElement([ls[i] for ls in lins])
+                                 for i in range(len(lin))], idx,
+                                [_StackedGroup([c.groups[L][2][k] for c in circs])
+                                 for k in range(len(gs))]))
+        ints = [c.m.integrators for c in circs]
+        self.m = _Model([_StackedElement([its[i] for its in ints])
+                         for i in range(len(c0.m.integrators))])
+
+
+class _Model:
+    def __init__(self, integrators):
+        self.integrators = integrators
+
+
+def latch_many(circs, bits):
+    """Latch bits[j] in circs[j] (circuits of one structure: a sweep's variants) as
+    ``Circuit.set_bits`` does (the groups' bits, opmask, ic_active), condensing each
+    regime once for all the circuits that latch it with the same modes (``Stacked``).
+    Yields (j, circuit j's maps as Regime.batch_rows); a latched circuit keeps no
+    condensed regime of its own (``reg`` None until its next set_bits), except where
+    the circuits' rows differ (``Mismatch``) and each condenses on its own."""
+    by = {}
+    for j, (c, b) in enumerate(zip(circs, bits)):
+        b = np.array(b, dtype=bool)
+        c.latch(b)
+        key = (b.tobytes(), c.opmask.tobytes(), c.ic_active.tobytes())
+        by.setdefault(key, []).append(j)
+    for js in by.values():
+        cs = [circs[j] for j in js]
+        c0 = cs[0]
+        try:
+            reg = Stacked(cs, c0.bits, (c0.opmask, c0.ic_active))
+        except Mismatch:
+            for j, c in zip(js, cs):
+                c.set_bits(bits[j])
+                yield j, c.reg.batch_rows()
+            continue
+        for i, j in enumerate(js):
+            yield j, reg.rows(i)
 
 
 class Circuit:
@@ -382,7 +552,7 @@ class Circuit:
         it integrates (opmask) and whether it is in IC (ic_active), and condense the
         linear maps (Regime; kept per bits, regimes recur)."""
         bits = np.asarray(bits, dtype=bool)
-        if self.bits is not None and np.array_equal(bits, self.bits):
+        if self.reg is not None and np.array_equal(bits, self.bits):
             return
         self.bits = bits.copy()
         for g in self.all_groups:
@@ -395,6 +565,21 @@ class Circuit:
             reg = self._regimes[key] = Regime(self, self.bits)
         self.reg = reg
         self.opmask, self.ic_active = reg.opmask, reg.ic_active
+
+    def latch(self, bits):
+        """Latch regime bits without condensing them (latch_many condenses for several
+        circuits at once): the groups' bits, opmask and ic_active; no regime (``reg``)."""
+        self.bits = np.array(bits, dtype=bool)
+        for g in self.all_groups:
+            g.set_bits(self.bits)
+        self.opmask, self.ic_active = self.modes(self.bits)
+        self.reg = None
+
+    def modes(self, bits):
+        """(opmask, ic_active) under ``bits``: which integrators integrate (1.0) and which
+        are held in IC (Regime)."""
+        return (np.array([el.operating(bits) for el in self.m.integrators], dtype=float),
+                self.resetting(bits))
 
     @property
     def lin(self):
