@@ -15,7 +15,7 @@ from numpy.testing import assert_allclose
 
 import eai680
 from eai680.blocks.kind import ONE
-from eai680.emulator.circuit import Circuit
+from eai680.emulator.circuit import Circuit, Mismatch, Regime, _stack, latch_many
 from eai680.emulator.dopri import dp_step
 from eai680.emulator.patchfile import parse_text
 
@@ -212,3 +212,101 @@ def test_a_twin_evaluates_as_a_new_circuit_and_latches_on_its_own():
             assert np.array_equal(twin.dx(x), fresh.dx(x))
         for a, b in zip(src.deriv(x0), before):
             assert np.array_equal(a, b)
+
+
+def _variants(n, rng):
+    """n models of one structure with other numbers: the test circuit's pot settings,
+    gains and limiter levels moved, or the copying system's omega and G_a."""
+    text = (ALL_KINDS.replace("k=0.33", "k={k1}").replace("k=0.25", "k={k2}")
+            .replace("max=0.5 min=-0.5", "max={hi} min=-{lo}"))
+    for machine in ("", "clip = 1.1"):
+        yield [eai680.compile_patch(parse_text(text.format(
+            machine=machine, k1=rng.uniform(0.1, 0.9), k2=rng.uniform(0.1, 0.9),
+            hi=rng.uniform(0.3, 0.9), lo=rng.uniform(0.3, 0.9)), "all.patch"))
+            for _ in range(n)]
+    p = eai680.load("patches/copying_system.patch")
+    for case in ("appendix-c", "noload-ramp"):
+        yield [eai680.compile_patch(p, case=case, set={"omega": rng.uniform(10, 300),
+                                                        "G_a": rng.uniform(0.05, 0.2)})
+               for _ in range(n)]
+
+
+def test_a_regime_condensed_for_many_circuits_is_each_ones_own():
+    """latch_many condenses a regime once for every circuit that latches it (one walk
+    over stacked coefficients, Stacked) and gives each circuit the very maps its own
+    condensation gives (Regime.batch_rows), bit for bit, and latches it as set_bits
+    does (bits, opmask, ic_active, the groups' latched arrays); circuits of one
+    structure latching different bits are condensed per pattern."""
+    from eai680.emulator import circuit as circuit_mod
+    rng = np.random.default_rng(17)
+    for models_ in _variants(6, rng):
+        n_surf = len(models_[0].surfaces)
+        for k in range(4):
+            x = models_[0].x0 + rng.normal(size=len(models_[0].x0)) * 0.4
+            shared = (Circuit(models_[0]).consistent_bits(x) if k % 2
+                      else rng.random(n_surf) < 0.5)
+            bits = [shared] * 4 + [rng.random(n_surf) < 0.5 for _ in range(2)]
+            circs = [Circuit(m) for m in models_]
+            made = []
+            stacked_init = circuit_mod.Stacked.__init__
+
+            def counting(self, cs, *a):
+                made.append(len(cs))
+                stacked_init(self, cs, *a)
+
+            circuit_mod.Stacked.__init__ = counting
+            try:
+                got = dict(circuit_mod.latch_many(circs, bits))
+            finally:
+                circuit_mod.Stacked.__init__ = stacked_init
+            patterns = {b.tobytes() for b in bits}
+            assert len(made) == len(patterns) and sum(made) == len(bits)
+            assert sorted(got) == list(range(len(bits)))
+            for j, (m, b) in enumerate(zip(models_, bits)):
+                own = Circuit(m)
+                own.set_bits(b)
+                for a, r in zip(got[j], own.reg.batch_rows()):
+                    assert a.n_rows == r.n_rows
+                    for u, w in ((a.row, r.row), (a.src, r.src), (a.coef, r.coef)):
+                        assert u.shape == w.shape and u.tobytes() == w.tobytes()
+                c = circs[j]
+                assert np.array_equal(c.bits, b) and c.reg is None
+                assert c.opmask.tobytes() == own.opmask.tobytes()
+                assert np.array_equal(c.ic_active, own.ic_active)
+                for g, h in zip(c.all_groups, own.all_groups):
+                    for name in g.VARIANT:
+                        assert np.asarray(getattr(g, name)).tobytes() == \
+                            np.asarray(getattr(h, name)).tobytes()
+                c.set_bits(b)      # (no regime of its own: set_bits condenses one)
+                assert c.reg is not None
+                for a, r in zip(c.deriv(x), own.deriv(x)):
+                    assert np.array_equal(a, r, equal_nan=True)
+
+
+def test_rows_that_read_other_sources_are_not_stacked():
+    """Circuits whose rows read other sources cannot share one walk (Mismatch); latch_many
+    then condenses each on its own."""
+    row = _stack([[(1, 0.5), (3, 2.0)], [(1, 0.25), (3, -1.0)]])
+    assert [s for s, _ in row] == [1, 3]
+    assert row[0][1].tolist() == [0.5, 0.25] and row[1][1].tolist() == [2.0, -1.0]
+    for rows in ([[(1, 0.5)], [(2, 0.5)]], [[(1, 0.5)], [(1, 0.5), (1, 1.0)]],
+                 [[(1, 0.5), (2, 1.0)], [], [(1, 0.5), (2, 1.0), (1, 0.5), (2, 1.0)]]):
+        try:
+            _stack(rows)
+        except Mismatch:
+            continue
+        raise AssertionError(f"stacked {rows}")
+    # two circuits of one structure, one element's row reading another source in one
+    p = eai680.load("patches/copying_system.patch")
+    models_ = [eai680.compile_patch(p, case="appendix-c", set={"omega": w}) for w in (50, 90)]
+    circs = [Circuit(m) for m in models_]
+    bits = circs[0].consistent_bits(models_[0].x0)
+    el = next(e for lin, _, _ in circs[1].groups for e in lin if len(e.row(bits)) == 1)
+    el.row = lambda bits: [(ONE, 0.5), (ONE, 0.25)]
+    got = dict(latch_many(circs, [bits, bits]))
+    assert all(c.reg is not None for c in circs)     # (each condensed on its own)
+    for j, c in enumerate(circs):
+        own = Regime(c, bits).batch_rows()
+        for a, r in zip(got[j], own):
+            assert a.row.tobytes() == r.row.tobytes() and a.src.tobytes() == r.src.tobytes()
+            assert a.coef.tobytes() == r.coef.tobytes()
