@@ -15,7 +15,8 @@ from numpy.testing import assert_allclose
 
 import eai680
 from eai680.blocks.kind import ONE
-from eai680.emulator.circuit import Circuit, Mismatch, Regime, _stack, latch_many
+from eai680.emulator import circuit as circuit_mod
+from eai680.emulator.circuit import Circuit, Mismatch, Regime, Stack, _stack, latch_many
 from eai680.emulator.dopri import dp_step
 from eai680.emulator.patchfile import parse_text
 
@@ -232,38 +233,40 @@ def _variants(n, rng):
 
 
 def test_a_regime_condensed_for_many_circuits_is_each_ones_own():
-    """latch_many condenses a regime once for every circuit that latches it (one walk
+    """Stack.latch condenses a regime once for every circuit that latches it (one walk
     over stacked coefficients, Stacked) and gives each circuit the very maps its own
     condensation gives (Regime.batch_rows), bit for bit, and latches it as set_bits
-    does (bits, opmask, ic_active, the groups' latched arrays); circuits of one
-    structure latching different bits are condensed per pattern."""
-    from eai680.emulator import circuit as circuit_mod
+    does (bits, opmask, ic_active, the groups' latched arrays); circuits latching other
+    bits are condensed per pattern, and rows kept from earlier regimes (the Stack's) or
+    latched for a subset of the circuits are the same."""
     rng = np.random.default_rng(17)
     for models_ in _variants(6, rng):
         n_surf = len(models_[0].surfaces)
-        for k in range(4):
+        circs = [Circuit(m) for m in models_]
+        stack = Stack(circs)
+        for k in range(6):
             x = models_[0].x0 + rng.normal(size=len(models_[0].x0)) * 0.4
             shared = (Circuit(models_[0]).consistent_bits(x) if k % 2
                       else rng.random(n_surf) < 0.5)
             bits = [shared] * 4 + [rng.random(n_surf) < 0.5 for _ in range(2)]
-            circs = [Circuit(m) for m in models_]
+            js = list(range(6)) if k < 3 else [5, 1, 3, 0]
+            bits = [bits[j] for j in js]
             made = []
             stacked_init = circuit_mod.Stacked.__init__
 
-            def counting(self, cs, *a):
-                made.append(len(cs))
-                stacked_init(self, cs, *a)
+            def counting(self, stack, cols, *a):
+                made.append(len(cols))
+                stacked_init(self, stack, cols, *a)
 
             circuit_mod.Stacked.__init__ = counting
             try:
-                got = dict(circuit_mod.latch_many(circs, bits))
+                got = dict(stack.latch(js, bits))
             finally:
                 circuit_mod.Stacked.__init__ = stacked_init
-            patterns = {b.tobytes() for b in bits}
-            assert len(made) == len(patterns) and sum(made) == len(bits)
-            assert sorted(got) == list(range(len(bits)))
-            for j, (m, b) in enumerate(zip(models_, bits)):
-                own = Circuit(m)
+            assert len(made) == len({b.tobytes() for b in bits}) and sum(made) == len(js)
+            assert sorted(got) == sorted(js)
+            for j, b in zip(js, bits):
+                own = Circuit(models_[j])
                 own.set_bits(b)
                 for a, r in zip(got[j], own.reg.batch_rows()):
                     assert a.n_rows == r.n_rows
@@ -277,10 +280,15 @@ def test_a_regime_condensed_for_many_circuits_is_each_ones_own():
                     for name in g.VARIANT:
                         assert np.asarray(getattr(g, name)).tobytes() == \
                             np.asarray(getattr(h, name)).tobytes()
-                c.set_bits(b)      # (no regime of its own: set_bits condenses one)
-                assert c.reg is not None
-                for a, r in zip(c.deriv(x), own.deriv(x)):
-                    assert np.array_equal(a, r, equal_nan=True)
+        c = circs[0]
+        c.set_bits(c.bits)      # (no regime of its own: set_bits condenses one)
+        assert c.reg is not None
+        own = Circuit(c.m)
+        own.set_bits(c.bits)
+        for a, r in zip(c.deriv(x), own.deriv(x)):
+            assert np.array_equal(a, r, equal_nan=True)
+    kept = [e for lin, _, _ in stack.groups for e in lin]
+    assert any(len(e.kept["row"]) > 1 for e in kept)       # (rows kept per the bits read)
 
 
 def test_rows_that_read_other_sources_are_not_stacked():

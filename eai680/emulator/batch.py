@@ -33,7 +33,7 @@ import copy
 import numpy as np
 
 from ..blocks.kind import ONE
-from .circuit import Circuit, Regime, Rows, latch_many
+from .circuit import Circuit, Regime, Rows, Stack
 
 
 def structure(model, circ):
@@ -166,6 +166,7 @@ class BatchCircuit:
 
     def __init__(self, models, circs):
         self.models, self.circs = models, circs
+        self.stack = Stack(circs)     # (their rows, kept for every regime: condense)
         B = self.n_var = len(models)
         c0 = circs[0]
         self.n_sig, self.int_sig = c0.n_sig, c0.int_sig
@@ -260,9 +261,9 @@ class BatchCircuit:
 
     def condense(self, vs, bits):
         """Latch the regime bits[j] in the circuit of each variant vs[j], each regime
-        condensed once for all the variants that latch it (circuit.latch_many): {variant:
+        condensed once for all the variants that latch it (circuit.Stack.latch): {variant:
         its maps}, for ``set_bits`` to copy into the batch."""
-        return {vs[j]: rows for j, rows in latch_many([self.circs[v] for v in vs], bits)}
+        return dict(self.stack.latch(vs, bits))
 
     def set_bits(self, v, bits, rows=None):
         """Latch variant v's regime bits (its own Circuit condenses; the batch copies),

@@ -352,25 +352,27 @@ class Regime:
 class Stacked(Regime):
     """One latched regime condensed for several circuits of one structure at once (a
     sweep's variants that latch the same bits): the walk of ``Regime`` run once, over
-    the circuits' rows stacked (``_Stack``), each coefficient an array over the circuits.
-    The walk's multiply-adds are elementwise, in the same order, so each circuit's
-    coefficients are those its own condensation gives, bit for bit. Only the entries
-    are made (``port_entries``, ``f_entries``, ``d_entries``, ``dop_entries``:
-    coefficients (entries, circuits)), not the single-state maps; ``rows(j)`` are
-    circuit j's maps as ``Regime.batch_rows`` gives them."""
+    the circuits' rows stacked (``Stack``: the circuits ``cols`` of it), each
+    coefficient an array over the circuits. The walk's multiply-adds are elementwise, in
+    the same order, so each circuit's coefficients are those its own condensation
+    gives, bit for bit. Only the entries are made (``port_entries``, ``f_entries``,
+    ``d_entries``, ``dop_entries``: coefficients (entries, circuits)), not the
+    single-state maps; ``rows(j)`` are the j-th circuit's maps as ``Regime.batch_rows``
+    gives them."""
 
-    def __init__(self, circs, bits, modes):
+    def __init__(self, stack, cols, bits, modes):
         self.bits = bits
         self.opmask, self.ic_active = modes
-        n = len(circs)
-        port_rows, f_rows, d_rows = self._condense(_Stack(circs), bits, _same)
+        stack.cols = cols
+        port_rows, f_rows, d_rows = self._condense(stack, bits, _same)
+        n = len(cols)
         self.port_entries = [(len(p), _entries(p, n)) for p, _, _ in port_rows]
         self.f_entries = _entries(f_rows, n)
         self.d_entries = _entries(d_rows, n)
         self.dop_entries = self._operating(self.d_entries)
 
     def rows(self, j):
-        """Circuit j's maps as Rows (Regime.batch_rows)."""
+        """The j-th circuit's maps as Rows (Regime.batch_rows)."""
         n_int = len(self.opmask)
         maps = [(n, e) for n, e in self.port_entries] + [
             (self.F_rows, self.f_entries), (n_int, self.d_entries), (n_int, self.dop_entries)]
@@ -401,29 +403,78 @@ def _stack(rows):
     return list(zip(srcs, C))
 
 
-class _StackedElement:
-    """The same element of several circuits, as the walk reads it: its signal, its rows
-    stacked."""
+class _Reads:
+    """Regime bits that note which of them are read: a row made from them is the same
+    under any bits that agree on those (``_StackedElement``)."""
 
-    def __init__(self, els):
-        self.els, self.sig = els, els[0].sig
+    __slots__ = ("bits", "seen")
+
+    def __init__(self, bits):
+        self.bits, self.seen = bits, []
+
+    def __getitem__(self, k):
+        if type(k) is not int:
+            raise Mismatch     # (an index that is not one surface: not kept)
+        v = bool(self.bits[k])
+        self.seen.append((k, v))
+        return v
+
+
+class _StackedElement:
+    """The same element of every circuit of a Stack, as the walk reads it: its signal,
+    its rows stacked over the circuits of the walk under way. A row is made once for all
+    the circuits and kept with the bits it read (``_Reads``), so a later regime that
+    agrees on those bits takes it without asking the elements again; rows that read
+    other bits or sources in some circuit are made for the walk's circuits alone."""
+
+    def __init__(self, stack, els):
+        self.stack, self.els, self.sig = stack, els, els[0].sig
+        self.kept = {"row": [], "d_row": []}
 
     def row(self, bits):
-        return _stack([el.row(bits) for el in self.els])
+        return self._rows("row", bits)
 
     def d_row(self):
-        return _stack([el.d_row() for el in self.els])
+        return self._rows("d_row", None)
+
+    def _rows(self, name, bits):
+        cols = self.stack.cols
+        for reads, srcs, C in self.kept[name]:
+            if all(bits[k] == v for k, v in reads):
+                return list(zip(srcs, C[:, cols]))
+        try:
+            rows, reads = [], None
+            for el in self.els:
+                seen = _Reads(bits)
+                rows.append(el.row(seen) if bits is not None else el.d_row())
+                if reads is None:
+                    reads = seen.seen
+                elif seen.seen != reads:
+                    raise Mismatch
+            row = _stack(rows)
+        except Mismatch:
+            els = [self.els[i] for i in cols]
+            return _stack([el.row(bits) for el in els] if bits is not None
+                          else [el.d_row() for el in els])
+        srcs = [s for s, _ in row]
+        C = np.array([c for _, c in row]).reshape(len(srcs), len(self.els))
+        self.kept[name].append((reads, srcs, C))
+        return list(zip(srcs, C[:, cols]))
 
 
 class _StackedGroup:
-    """The same nonlinear group of several circuits, as the walk reads it."""
+    """The same nonlinear group of every circuit of a Stack, as the walk reads it (for
+    the circuits of the walk under way)."""
 
-    def __init__(self, gs):
-        self.gs, g = gs, gs[0]
+    def __init__(self, stack, gs):
+        self.stack, self.all, g = stack, gs, gs[0]
         self.els, self.idx, self.law = g.els, g.idx, g.law
 
+    def _gs(self):
+        return [self.all[i] for i in self.stack.cols]
+
     def latched_rows(self, regime):
-        fixed = [g.latched_rows(regime) for g in self.gs]
+        fixed = [g.latched_rows(regime) for g in self._gs()]
         if fixed[0] is None:
             if any(f is not None for f in fixed):
                 raise Mismatch
@@ -433,12 +484,12 @@ class _StackedGroup:
         return {s: _stack([f[s] for f in fixed]) for s in fixed[0]}
 
     def ports(self):
-        each = [g.ports() for g in self.gs]
+        each = [g.ports() for g in self._gs()]
         return [[_stack([p[k][i] for p in each]) for i in range(len(port))]
                 for k, port in enumerate(each[0])]
 
     def held(self, bits):
-        held = [g.held(bits) for g in self.gs]
+        held = [g.held(bits) for g in self._gs()]
         if held[0] is None:
             if any(h is not None for h in held):
                 raise Mismatch
@@ -448,22 +499,52 @@ class _StackedGroup:
         return held[0][0], np.array([h[1] for h in held], dtype=float).T
 
 
-class _Stack:
-    """Several circuits of one structure as the walk of ``Regime`` reads one."""
+class Stack:
+    """Circuits of one structure (a sweep's variants) as the walk of ``Regime`` reads one
+    circuit: their elements' rows stacked (kept between regimes, ``_StackedElement``),
+    for the circuits ``cols`` of the walk under way. ``latch`` latches and condenses."""
 
     def __init__(self, circs):
+        self.circs = circs
         c0 = circs[0]
         self.int_sig, self.n_sig = c0.int_sig, c0.n_sig
+        self.cols = np.arange(len(circs))
         self.groups = []
         for L, (lin, idx, gs) in enumerate(c0.groups):
             lins = [c.groups[L][0] for c in circs]
-            self.groups.append(([_StackedElement([ls[i] for ls in lins])
+            self.groups.append(([_StackedElement(self, [ls[i] for ls in lins])
                                  for i in range(len(lin))], idx,
-                                [_StackedGroup([c.groups[L][2][k] for c in circs])
+                                [_StackedGroup(self, [c.groups[L][2][k] for c in circs])
                                  for k in range(len(gs))]))
         ints = [c.m.integrators for c in circs]
-        self.m = _Model([_StackedElement([its[i] for its in ints])
+        self.m = _Model([_StackedElement(self, [its[i] for its in ints])
                          for i in range(len(c0.m.integrators))])
+
+    def latch(self, js, bits):
+        """Latch bits[i] in circuit js[i] as ``Circuit.set_bits`` does (the groups' bits,
+        opmask, ic_active), condensing each regime once for all the circuits that latch
+        it with the same modes (``Stacked``). Yields (js[i], its maps as
+        Regime.batch_rows); a latched circuit keeps no condensed regime of its own (``reg``
+        None until its next set_bits), except where the circuits' rows differ
+        (``Mismatch``) and each condenses on its own."""
+        by = {}
+        for j, b in zip(js, bits):
+            c = self.circs[j]
+            c.latch(b)
+            key = (c.bits.tobytes(), c.opmask.tobytes(), c.ic_active.tobytes())
+            by.setdefault(key, []).append(j)
+        for cols in by.values():
+            c0 = self.circs[cols[0]]
+            try:
+                reg = Stacked(self, np.array(cols), c0.bits, (c0.opmask, c0.ic_active))
+            except Mismatch:
+                for j in cols:
+                    c = self.circs[j]
+                    c.set_bits(c.bits)
+                    yield j, c.reg.batch_rows()
+                continue
+            for i, j in enumerate(cols):
+                yield j, reg.rows(i)
 
 
 class _Model:
@@ -472,30 +553,10 @@ class _Model:
 
 
 def latch_many(circs, bits):
-    """Latch bits[j] in circs[j] (circuits of one structure: a sweep's variants) as
-    ``Circuit.set_bits`` does (the groups' bits, opmask, ic_active), condensing each
-    regime once for all the circuits that latch it with the same modes (``Stacked``).
-    Yields (j, circuit j's maps as Regime.batch_rows); a latched circuit keeps no
-    condensed regime of its own (``reg`` None until its next set_bits), except where
-    the circuits' rows differ (``Mismatch``) and each condenses on its own."""
-    by = {}
-    for j, (c, b) in enumerate(zip(circs, bits)):
-        b = np.array(b, dtype=bool)
-        c.latch(b)
-        key = (b.tobytes(), c.opmask.tobytes(), c.ic_active.tobytes())
-        by.setdefault(key, []).append(j)
-    for js in by.values():
-        cs = [circs[j] for j in js]
-        c0 = cs[0]
-        try:
-            reg = Stacked(cs, c0.bits, (c0.opmask, c0.ic_active))
-        except Mismatch:
-            for j, c in zip(js, cs):
-                c.set_bits(bits[j])
-                yield j, c.reg.batch_rows()
-            continue
-        for i, j in enumerate(js):
-            yield j, reg.rows(i)
+    """Latch bits[j] in circs[j] (circuits of one structure), each regime condensed once
+    for all that latch it: Stack(circs).latch (a batch keeps its Stack, and with it the
+    rows made)."""
+    return Stack(circs).latch(range(len(circs)), bits)
 
 
 class Circuit:
