@@ -318,3 +318,49 @@ def test_rows_that_read_other_sources_are_not_stacked():
         for a, r in zip(got[j], own):
             assert a.row.tobytes() == r.row.tobytes() and a.src.tobytes() == r.src.tobytes()
             assert a.coef.tobytes() == r.coef.tobytes()
+
+
+def test_a_regime_primed_for_many_circuits_is_each_ones_own():
+    """Stack.prime condenses a regime once for the circuits that will latch it and keeps
+    each one's Regime where set_bits finds it (a batch's start): each evaluates as the
+    regime the circuit condenses itself, bit for bit, and set_bits walks no more."""
+    rng = np.random.default_rng(19)
+    for models_ in _variants(5, rng):
+        circs = [Circuit(m) for m in models_]
+        n_surf = len(models_[0].surfaces)
+        bits = [circs[0].clear_bits()] * 3 + [rng.random(n_surf) < 0.5 for _ in range(2)]
+        Stack(circs).prime(range(5), bits)
+        walks = []
+        condense = Regime._condense
+
+        def counting(self, *a):
+            walks.append(1)
+            return condense(self, *a)
+
+        Regime._condense = counting
+        try:
+            for c, b in zip(circs, bits):
+                c.set_bits(b)
+        finally:
+            Regime._condense = condense
+        assert not walks
+        for c, m, b in zip(circs, models_, bits):
+            own = Circuit(m)
+            own.set_bits(b)
+            got, want = c.reg, own.reg
+            for name in ("opmask", "ic_active", "off", "off_pair", "nl_sig"):
+                assert getattr(got, name).tobytes() == getattr(want, name).tobytes()
+            for (n, e), (n2, e2) in zip(got.port_entries + [(0, got.f_entries), (0, got.d_entries),
+                                                          (0, got.dop_entries)],
+                                        want.port_entries + [(0, want.f_entries),
+                                                             (0, want.d_entries),
+                                                             (0, want.dop_entries)]):
+                assert n == n2 and all(a.tobytes() == a2.tobytes() for a, a2 in zip(e, e2))
+            for _ in range(3):
+                x = m.x0 + rng.normal(size=len(m.x0)) * 0.4
+                for a, r in zip(c.deriv(x), own.deriv(x)):
+                    assert np.array_equal(a, r, equal_nan=True)
+                assert np.array_equal(c.dx(x), own.dx(x), equal_nan=True)
+                X = m.x0 + rng.normal(size=(4, len(m.x0))) * 0.4
+                assert np.array_equal(c.dx(X), own.dx(X), equal_nan=True)
+                assert np.array_equal(c.signals(X)[0], own.signals(X)[0], equal_nan=True)

@@ -169,6 +169,8 @@ class BatchStepper:
         self.k_next = np.ones(B, dtype=int)
         self.x = np.array([m.x0 for m in models], dtype=float).reshape(B, bc.n_int)
         self.T = np.zeros(B)
+        # (each variant's first regime, condensed once for all: its consistent_bits finds it)
+        bc.stack.prime(range(B), [c.clear_bits() for c in bc.circs])
         for v, m in enumerate(models):
             bc.set_bits(v, bc.circs[v].consistent_bits(self.x[v]))
         with np.errstate(all="ignore"):

@@ -218,6 +218,13 @@ def _entries(rows, n=None):
     return at, src, C
 
 
+def _column(entries, j):
+    """Circuit j's (row, source, coefficient) arrays of entries with coefficients
+    (entries, circuits) (Stacked)."""
+    row, src, coef = entries
+    return row, src, np.ascontiguousarray(coef[:, j])
+
+
 def _product(lmap):
     """The map's product for one vector, as a bound function (a dense map's is M.dot)."""
     return lmap.M.dot if isinstance(lmap, Dense) else lmap.apply
@@ -241,17 +248,31 @@ class Regime:
     made on demand.
     """
 
-    def __init__(self, circ, bits):
+    def __init__(self, circ, bits, column=None):
+        """``column``: (a Stacked condensed for circ among others under these bits and
+        circ's modes, circ's column in it): its walk's numbers are taken, not walked
+        again (``Stack.prime``); they are the walk's own, bit for bit."""
         self.bits = bits
         self.compiled = None   # its program for the compiled fast path (compiled.py)
-        self.opmask, self.ic_active = circ.modes(bits)
         self._lin = None
-        port_rows, f_rows, d_rows = self._condense(circ, bits, float)
-        self.port_entries, self.steps = [], []
-        for ports, known, calls in port_rows:
-            entries = _entries(ports)
-            self.port_entries.append((len(ports), entries))
-            self.steps.append((linear_map(len(ports), known, entries), known, calls))
+        if column is None:
+            self.opmask, self.ic_active = circ.modes(bits)
+            port_rows, f_rows, d_rows = self._condense(circ, bits, float)
+            steps = [(len(p), _entries(p), known, calls) for p, known, calls in port_rows]
+            self.f_entries, self.d_entries = _entries(f_rows), _entries(d_rows)
+        else:
+            st, j = column
+            self.opmask, self.ic_active = st.opmask, st.ic_active
+            self.n_base, self.F_rows, self.x_at, self.nl_at, self.nl_sig = (
+                st.n_base, st.F_rows, st.x_at, st.nl_at, st.nl_sig)
+            # (the stacked walk's calls name their group by its place: circ's own law)
+            steps = [(n, _column(e, j), known,
+                      [(circ.groups[L][2][k].law, parts, pick, several, out)
+                       for (L, k), parts, pick, several, out in calls])
+                     for (n, e), (_, known, calls) in zip(st.port_entries, st.port_rows)]
+            self.f_entries, self.d_entries = _column(st.f_entries, j), _column(st.d_entries, j)
+        self.port_entries = [(n, e) for n, e, _, _ in steps]
+        self.steps = [(linear_map(n, known, e), known, calls) for n, e, known, calls in steps]
         self.scratch = np.empty(self.n_base)     # the base of a single state (see Circuit.base)
         self.scratch[0] = 1.0
         # the single-state evaluation's plan over views of scratch: per level, the
@@ -272,12 +293,11 @@ class Regime:
         self.S_pair = Rows(2 * len(bits), circ.S_pair_at + (np.concatenate((coef, coef)),))
         off = sign * self.off
         self.off_pair = np.concatenate((off, off))
-        self.f_entries = _entries(f_rows)
         self.F = sparse_map(circ.n_sig, self.f_entries)
-        self.d_entries = _entries(d_rows)
-        self.D = linear_map(len(d_rows), self.n_base, self.d_entries)
+        n_int = len(self.opmask)
+        self.D = linear_map(n_int, self.n_base, self.d_entries)
         self.dop_entries = self._operating(self.d_entries)
-        self.Dop = linear_map(len(d_rows), self.n_base, self.dop_entries)
+        self.Dop = linear_map(n_int, self.n_base, self.dop_entries)
         self.dop = _product(self.Dop)
         self.d = _product(self.D)
 
@@ -365,6 +385,7 @@ class Stacked(Regime):
         self.opmask, self.ic_active = modes
         stack.cols = cols
         port_rows, f_rows, d_rows = self._condense(stack, bits, _same)
+        self.port_rows = port_rows
         n = len(cols)
         self.port_entries = [(len(p), _entries(p, n)) for p, _, _ in port_rows]
         self.f_entries = _entries(f_rows, n)
@@ -443,13 +464,13 @@ class _StackedElement:
             if all(bits[k] == v for k, v in reads):
                 return list(zip(srcs, C[:, cols]))
         try:
-            rows, reads = [], None
-            for el in self.els:
-                seen = _Reads(bits)
-                rows.append(el.row(seen) if bits is not None else el.d_row())
-                if reads is None:
-                    reads = seen.seen
-                elif seen.seen != reads:
+            if bits is None:
+                rows, reads = [el.d_row() for el in self.els], []
+            else:
+                seen = [_Reads(bits) for _ in self.els]
+                rows = [el.row(r) for el, r in zip(self.els, seen)]
+                reads = seen[0].seen
+                if [r.seen for r in seen].count(reads) != len(seen):
                     raise Mismatch
             row = _stack(rows)
         except Mismatch:
@@ -466,9 +487,10 @@ class _StackedGroup:
     """The same nonlinear group of every circuit of a Stack, as the walk reads it (for
     the circuits of the walk under way)."""
 
-    def __init__(self, stack, gs):
+    def __init__(self, stack, gs, at):
         self.stack, self.all, g = stack, gs, gs[0]
-        self.els, self.idx, self.law = g.els, g.idx, g.law
+        self.els, self.idx = g.els, g.idx
+        self.law = at      # (its place (level, index): each circuit's own group's law)
 
     def _gs(self):
         return [self.all[i] for i in self.stack.cols]
@@ -514,8 +536,8 @@ class Stack:
             lins = [c.groups[L][0] for c in circs]
             self.groups.append(([_StackedElement(self, [ls[i] for ls in lins])
                                  for i in range(len(lin))], idx,
-                                [_StackedGroup(self, [c.groups[L][2][k] for c in circs])
-                                 for k in range(len(gs))]))
+                                [_StackedGroup(self, [c.groups[L][2][k] for c in circs],
+                                               (L, k)) for k in range(len(gs))]))
         ints = [c.m.integrators for c in circs]
         self.m = _Model([_StackedElement(self, [its[i] for its in ints])
                          for i in range(len(c0.m.integrators))])
@@ -545,6 +567,30 @@ class Stack:
                 continue
             for i, j in enumerate(cols):
                 yield j, reg.rows(i)
+
+
+    def prime(self, js, bits):
+        """Condense bits[i] for circuit js[i] ahead of its own set_bits and keep the
+        regime where set_bits keeps its own (``Circuit.keep``), each regime condensed
+        once for all the circuits that need it with the same modes: the start of a
+        batch, where every variant's ``consistent_bits`` latches ``Circuit.clear_bits``
+        first. Circuits whose rows differ (Mismatch) are left to condense on their own."""
+        by = {}
+        for j, b in zip(js, bits):
+            c, b = self.circs[j], np.array(b, dtype=bool)
+            if b.tobytes() in c._regimes:
+                continue
+            modes = c.modes(b)
+            key = (b.tobytes(), modes[0].tobytes(), modes[1].tobytes())
+            by.setdefault(key, (b, modes, []))[2].append(j)
+        for b, modes, cols in by.values():
+            try:
+                st = Stacked(self, np.array(cols), b, modes)
+            except Mismatch:
+                continue
+            for i, j in enumerate(cols):
+                c = self.circs[j]
+                c.keep(b, Regime(c, b, (st, i)))
 
 
 class _Model:
@@ -618,14 +664,23 @@ class Circuit:
         self.bits = bits.copy()
         for g in self.all_groups:
             g.set_bits(bits)
-        key = bits.tobytes()
-        reg = self._regimes.get(key)
+        reg = self._regimes.get(bits.tobytes())
         if reg is None:
-            if len(self._regimes) >= REGIME_CACHE:
-                del self._regimes[next(iter(self._regimes))]
-            reg = self._regimes[key] = Regime(self, self.bits)
+            reg = self.keep(self.bits, Regime(self, self.bits))
         self.reg = reg
         self.opmask, self.ic_active = reg.opmask, reg.ic_active
+
+    def keep(self, bits, reg):
+        """Keep the regime ``reg`` condensed for ``bits`` (REGIME_CACHE; set_bits takes
+        it when they recur); returns it."""
+        if len(self._regimes) >= REGIME_CACHE:
+            del self._regimes[next(iter(self._regimes))]
+        self._regimes[bits.tobytes()] = reg
+        return reg
+
+    def clear_bits(self):
+        """The bits consistent_bits starts from unless told: every surface clear."""
+        return np.zeros(len(self.off0), dtype=bool)
 
     def latch(self, bits):
         """Latch regime bits without condensing them (latch_many condenses for several
@@ -748,7 +803,7 @@ class Circuit:
         starts clear.
         """
         ns = len(self.off0)
-        bits = np.zeros(ns, dtype=bool) if bits is None else np.asarray(bits, bool).copy()
+        bits = self.clear_bits() if bits is None else np.asarray(bits, bool).copy()
         for _ in range(max_iter):
             self.set_bits(bits)
             _, y, aux, rd = self.deriv(x)
