@@ -436,8 +436,8 @@ class _Reads:
     def __getitem__(self, k):
         if type(k) is not int:
             raise Mismatch     # (an index that is not one surface: not kept)
-        v = bool(self.bits[k])
-        self.seen.append((k, v))
+        v = self.bits[k]        # (the bit itself: ~ and ^ act on it as on the bits')
+        self.seen.append((k, bool(v)))
         return v
 
 
