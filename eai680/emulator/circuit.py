@@ -383,7 +383,7 @@ class Stacked(Regime):
     def __init__(self, stack, cols, bits, modes):
         self.bits = bits
         self.opmask, self.ic_active = modes
-        stack.cols = cols
+        stack.walk.cols = cols
         port_rows, f_rows, d_rows = self._condense(stack, bits, _same)
         self.port_rows = port_rows
         n = len(cols)
@@ -448,8 +448,8 @@ class _StackedElement:
     agrees on those bits takes it without asking the elements again; rows that read
     other bits or sources in some circuit are made for the walk's circuits alone."""
 
-    def __init__(self, stack, els):
-        self.stack, self.els, self.sig = stack, els, els[0].sig
+    def __init__(self, walk, els):
+        self.walk, self.els, self.sig = walk, els, els[0].sig
         self.kept = {"row": [], "d_row": []}
 
     def row(self, bits):
@@ -459,7 +459,7 @@ class _StackedElement:
         return self._rows("d_row", None)
 
     def _rows(self, name, bits):
-        cols = self.stack.cols
+        cols = self.walk.cols
         for reads, srcs, C in self.kept[name]:
             if all(bits[k] == v for k, v in reads):
                 return list(zip(srcs, C[:, cols]))
@@ -487,13 +487,13 @@ class _StackedGroup:
     """The same nonlinear group of every circuit of a Stack, as the walk reads it (for
     the circuits of the walk under way)."""
 
-    def __init__(self, stack, gs, at):
-        self.stack, self.all, g = stack, gs, gs[0]
+    def __init__(self, walk, gs, at):
+        self.walk, self.all, g = walk, gs, gs[0]
         self.els, self.idx = g.els, g.idx
         self.law = at      # (its place (level, index): each circuit's own group's law)
 
     def _gs(self):
-        return [self.all[i] for i in self.stack.cols]
+        return [self.all[i] for i in self.walk.cols]
 
     def latched_rows(self, regime):
         fixed = [g.latched_rows(regime) for g in self._gs()]
@@ -530,16 +530,18 @@ class Stack:
         self.circs = circs
         c0 = circs[0]
         self.int_sig, self.n_sig = c0.int_sig, c0.n_sig
-        self.cols = np.arange(len(circs))
+        # the circuits of the walk under way, which the stacked elements read (a holder
+        # of its own, not the Stack: no reference cycle keeps a finished batch alive)
+        self.walk = _Walk()
         self.groups = []
         for L, (lin, idx, gs) in enumerate(c0.groups):
             lins = [c.groups[L][0] for c in circs]
-            self.groups.append(([_StackedElement(self, [ls[i] for ls in lins])
+            self.groups.append(([_StackedElement(self.walk, [ls[i] for ls in lins])
                                  for i in range(len(lin))], idx,
-                                [_StackedGroup(self, [c.groups[L][2][k] for c in circs],
+                                [_StackedGroup(self.walk, [c.groups[L][2][k] for c in circs],
                                                (L, k)) for k in range(len(gs))]))
         ints = [c.m.integrators for c in circs]
-        self.m = _Model([_StackedElement(self, [its[i] for its in ints])
+        self.m = _Model([_StackedElement(self.walk, [its[i] for its in ints])
                          for i in range(len(c0.m.integrators))])
 
     def latch(self, js, bits):
@@ -591,6 +593,10 @@ class Stack:
             for i, j in enumerate(cols):
                 c = self.circs[j]
                 c.keep(b, Regime(c, b, (st, i)))
+
+
+class _Walk:
+    cols = None
 
 
 class _Model:
