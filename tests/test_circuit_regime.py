@@ -16,7 +16,7 @@ from numpy.testing import assert_allclose
 import eai680
 from eai680.blocks.kind import ONE
 from eai680.emulator import circuit as circuit_mod
-from eai680.emulator.circuit import Circuit, Mismatch, Regime, Stack, _stack, latch_many
+from eai680.emulator.circuit import Circuit, Mismatch, Regime, Stack, _stack
 from eai680.emulator.dopri import dp_step
 from eai680.emulator.patchfile import parse_text
 
@@ -292,7 +292,7 @@ def test_a_regime_condensed_for_many_circuits_is_each_ones_own():
 
 
 def test_rows_that_read_other_sources_are_not_stacked():
-    """Circuits whose rows read other sources cannot share one walk (Mismatch); latch_many
+    """Circuits whose rows read other sources cannot share one walk (Mismatch); Stack.latch
     then condenses each on its own."""
     row = _stack([[(1, 0.5), (3, 2.0)], [(1, 0.25), (3, -1.0)]])
     assert [s for s, _ in row] == [1, 3]
@@ -311,7 +311,7 @@ def test_rows_that_read_other_sources_are_not_stacked():
     bits = circs[0].consistent_bits(models_[0].x0)
     el = next(e for lin, _, _ in circs[1].groups for e in lin if len(e.row(bits)) == 1)
     el.row = lambda bits: [(ONE, 0.5), (ONE, 0.25)]
-    got = dict(latch_many(circs, [bits, bits]))
+    got = dict(Stack(circs).latch(range(2), [bits, bits]))
     assert all(c.reg is not None for c in circs)     # (each condensed on its own)
     for j, c in enumerate(circs):
         own = Regime(c, bits).batch_rows()

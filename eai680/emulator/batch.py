@@ -3,11 +3,12 @@ operations per map for all of them.
 
 The variants of a batch share their structure (signals, levels, groups, surfaces,
 integrators; ``structure`` is the key) and differ in their numbers and in their latched
-regime bits. Each variant keeps its own Circuit (circuit.py): when its bits change, that
-Circuit latches its groups and condenses its regime exactly as in a single run
-(circuit.Regime: every signal a row over the base values [+1, the states, the raw
-nonlinear outputs]), and the batch copies the result into its column of the stacked
-arrays:
+regime bits. Each variant keeps its own Circuit (circuit.py), which latches its groups
+when its bits change; its regime is condensed as in a single run (circuit.Regime: every
+signal a row over the base values [+1, the states, the raw nonlinear outputs]), once for
+all the variants that latch the same bits (circuit.Stack: the same walk over their rows
+stacked, each variant's numbers bit for bit its own), and the batch copies the result
+into its column of the stacked arrays:
 
 * the regime's maps (``Regime.batch_rows``): per level with nonlinear groups the rows
   of the ports those groups read, then F (every signal), D (the raw integrator inputs)

@@ -14,7 +14,8 @@ connections, not with the square of the signal count. Regimes recur (a surface f
 back and forth), so each is condensed once and kept (REGIME_CACHE).
 
 A sweep's batch (batch.py) evaluates the same condensed maps, each variant's stacked
-(``Regime.batch_rows``). The per-level rows of the linear elements (``Circuit.lin``,
+(``Regime.batch_rows``), and condenses each regime once for all the variants that latch
+it (``Stack``: the same walk over their rows stacked). The per-level rows of the linear elements (``Circuit.lin``,
 ``condense``) are the level-by-level form the condensed one is tested against. The
 switching surfaces (S) are rows over [y, aux, rd]; each regime keeps them signed by its
 bits for two points at once (``S_pair``), the test of every accepted step (``crosses``).
@@ -604,13 +605,6 @@ class _Model:
         self.integrators = integrators
 
 
-def latch_many(circs, bits):
-    """Latch bits[j] in circs[j] (circuits of one structure), each regime condensed once
-    for all that latch it: Stack(circs).latch (a batch keeps its Stack, and with it the
-    rows made)."""
-    return Stack(circs).latch(range(len(circs)), bits)
-
-
 class Circuit:
     """The evaluation of one compiled model (see compile.CompiledModel for its arrays)."""
 
@@ -689,7 +683,7 @@ class Circuit:
         return np.zeros(len(self.off0), dtype=bool)
 
     def latch(self, bits):
-        """Latch regime bits without condensing them (latch_many condenses for several
+        """Latch regime bits without condensing them (Stack.latch condenses for several
         circuits at once): the groups' bits, opmask and ic_active; no regime (``reg``)."""
         self.bits = np.array(bits, dtype=bool)
         for g in self.all_groups:
