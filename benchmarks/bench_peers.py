@@ -180,9 +180,10 @@ def bench_single(table, repeat, quick):
     P_ref = ref["P_L"]
     table.add("appendix-c", f"reference: physics.py DOP853 rtol {REFERENCE_RTOL:g}", t_ref,
               note="every kink located; the yardstick")
-    emu, lsoda = {}, (None, None)
+    emu, lsoda, models = {}, (None, None), {}
     for rtol in EMULATOR_RTOLS:
-        m = eai680.compile_patch(PATCH, case=case, until=until, set={"rtol": rtol})
+        m = models[rtol] = eai680.compile_patch(PATCH, case=case, until=until,
+                                                set={"rtol": rtol})
         t_run, res = median_time(lambda: simulate(m), repeat)
         err = range_error(Run(res).trace("P_L"), P_ref)
         emu[rtol] = (t_run, err)
@@ -224,7 +225,7 @@ def bench_single(table, repeat, quick):
                 lsoda = (t_e / t_s, rtol)
     t_emu, e_emu = emu[DEFAULT_RTOL]
     return {"model": model, "t_emu": t_emu, "err_emu": e_emu, "P_ref": P_ref, "t_eval": t_eval,
-            "emu": emu, "lsoda": lsoda}
+            "emu": emu, "lsoda": lsoda, "models": models}
 
 
 # ------------------------------------------------------------- trace.csv writer
@@ -344,9 +345,15 @@ def bench_block_simulators(table, repeat, quick, single):
             t, keep = np.unique(np.clip(T / model.time_scale, 0.0, until), return_index=True)
             ref = physics.solve(p, until, t, rtol=REFERENCE_RTOL)["P_L"]
             err = range_error(P[keep], ref)
-            # against the cheapest emulator run that is at least as accurate
+            # against the cheapest emulator run that is at least as accurate, the two timed
+            # again in turns (``repeat`` rounds), so that the shared machine's load falls on
+            # both alike
             t_e, e_rtol = min((t, r) for r, (t, e) in single["emu"].items() if e <= err) \
                 if any(e <= err for _, e in single["emu"].values()) else (None, None)
+            if t_e is not None:
+                m_e = single["models"][e_rtol]
+                (t_s, t_e), _ = median_times([lambda: run(model, rtol), lambda: simulate(m_e)],
+                                             repeat)
             note = (f"{t_s / t_e:.1f}x the emulator at rtol {e_rtol:g} (as accurate or better)"
                     if t_e else "more accurate than every emulator run")
             table.add("block sims", f"{name} rtol {rtol:g} (build + run)", t_s, None, err, note)
