@@ -1,6 +1,7 @@
 """Shared fixtures: write a patch text into tmp_path, run it, collect its errors, call the CLI."""
 from __future__ import annotations
 
+import os
 import textwrap
 from pathlib import Path
 
@@ -13,6 +14,14 @@ from eai680.errors import PatchErrors
 
 ROOT = Path(__file__).resolve().parent.parent
 PATCHES = ROOT / "patches"
+
+# The suite runs on the numpy path unless EAI680_JIT says otherwise: with auto, a run's
+# path would depend on the machine's speed (a run past compiled.JIT_AFTER switches), and
+# a test comparing two runs bit for bit could see one on each path. test_compiled.py and
+# test_sweep_compiled.py hold the compiled paths to the numpy ones; `EAI680_JIT=1 python
+# -m pytest` runs the whole suite on them. (Set here, before any test, so that the CLI's
+# subprocesses inherit it too.)
+os.environ.setdefault("EAI680_JIT", "0")
 
 
 @pytest.fixture(scope="session")

@@ -38,7 +38,7 @@ TIME_TOL = 1e-9     # s of computer time: located instants (see the module docst
 SENSITIVE = {"noload-ramp", "step-noload"}
 SENSITIVE_TOL, SENSITIVE_TIME = 1e-5, 1e-3
 
-needs_numba = pytest.mark.skipif(not compiled.available(), reason="numba not installed")
+needs_numba = pytest.mark.skipif(not compiled.installed(), reason="numba not installed")
 
 
 def _cases():

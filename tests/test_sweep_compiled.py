@@ -24,7 +24,7 @@ from test_sweep import RAMP_TO_K, SQRT_RAMP, TOL_MU
 TIME_TOL = 1e-7          # s of computer time: events, faults, halts, first overloads
                          # (measured 9e-13 s at most, above)
 
-needs_numba = pytest.mark.skipif(not compiled.available(), reason="numba not installed")
+needs_numba = pytest.mark.skipif(not compiled.installed(), reason="numba not installed")
 
 
 def _both(monkeypatch, patch, **kw):

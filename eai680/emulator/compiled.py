@@ -77,8 +77,11 @@ _numba = None               # the numba module, once ``load`` has compiled the l
 
 def available() -> bool:
     """Whether the compiled path may be taken: numba installed, EAI680_JIT not 0."""
-    if _mode() == "0":
-        return False
+    return _mode() != "0" and installed()
+
+
+def installed() -> bool:
+    """Whether numba is there to be loaded (the jit extra), whatever EAI680_JIT says."""
     if _numba is not None:
         return True
     try:
