@@ -138,10 +138,12 @@ def _csr(n_rows, entries):
     """(row pointers, sources, coefficients) of (row, source, coefficient) arrays, the
     entries of each row in their given order (the order bincount sums them in)."""
     row, src, coef = (np.asarray(a) for a in entries)
-    order = np.argsort(row, kind="stable")
     ptr = np.zeros(n_rows + 1, dtype=np.int64)
     np.cumsum(np.bincount(row, minlength=n_rows), out=ptr[1:])
-    return ptr, src[order].astype(np.int64), coef[order].astype(float)
+    if row.size and (row[1:] < row[:-1]).any():     # (most come in row order already)
+        order = np.argsort(row, kind="stable")
+        src, coef = src[order], coef[order]
+    return ptr, src.astype(np.int64), coef.astype(float)
 
 
 def _concat(parts):
@@ -172,8 +174,9 @@ def _tape(group, n, n_ports):
                 if isinstance(o, str) and o.startswith("t") and not hasattr(group, o):
                     raise ValueError(f"{type(group).__name__}.TAPE reads {o} before setting it")
                 regs[key] = None          # (numbered below, after every parameter)
-                params.append((key, np.broadcast_to(
-                    np.asarray(group.number(o), dtype=float), (n,)).copy()))
+                col = np.empty(n)
+                col[...] = group.number(o)
+                params.append((key, col))
             operands.append(key)
         steps.append((OPS[op], res, *operands))
         regs.setdefault(res, None)
