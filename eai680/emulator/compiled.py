@@ -312,7 +312,10 @@ def _base(p, x, b, u, regs):
                 acc += p_coef[k] * b[p_src[k]]
             u[r] = acc
         for c in range(c0, c0 + nc):
-            n, out0, t0, nt, out_reg, q0, pp0, npp, nq = calls[c]
+            # (element by element: unpacking the row calls[c] makes an array of it, which
+            # doubled the evaluation's time, measured on appendix-c)
+            n, out0, t0, nt, out_reg = calls[c, 0], calls[c, 1], calls[c, 2], calls[c, 3], calls[c, 4]
+            q0, pp0, npp, nq = calls[c, 5], calls[c, 6], calls[c, 7], calls[c, 8]
             for i in range(n):
                 for k in range(npp):
                     regs[k] = u[parts[pp0 + k] + i]
