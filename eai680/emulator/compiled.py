@@ -114,7 +114,7 @@ def load():
     global _numba
     if _numba is not None:
         return
-    _numba = jit_names(globals(), _COMPILED, _SOURCES)
+    _numba = jit_names(globals(), _COMPILED, _SOURCES, _INLINE)
 
 
 def jit_names(g, names, sources, inline=()):
@@ -282,6 +282,10 @@ _grown, _shrunk, _too_small = dopri.grown, dopri.shrunk, dopri.too_small
 _stiff_count, _due_rows = dopri.stiff_count, solver.due_rows
 _COMPILED = ("_grown", "_shrunk", "_too_small", "_stiff_count", "_due_rows", "_rows", "_base",
              "_signals", "_dx", "_clear", "_advance")
+# inlined where they are called: a call passes the Program's arrays, and numba counts a
+# reference to each array a function reads on the way in and out, which took most of a
+# run's loop time (appendix-c: _advance 5.5 ms a run called, 2.2 ms inlined)
+_INLINE = ("_rows", "_base", "_signals", "_dx", "_clear")
 
 
 def _rows(ptr, src, coef, v, out, at):
