@@ -30,7 +30,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import compiled, dopri, solver
-from .compiled import BUDGET, END, OPS
+from .compiled import BUDGET, END, END_ROW, OPS, SURFACE, TOO_SMALL
 
 # iterations of every variant's step per call: a call costs about 0.2 ms of Python
 # (measured: 6 ms over the 32 calls of the 1000-variant copying sweep), and 256
@@ -41,8 +41,8 @@ PAUSED = 1                # a variant still quiet when the call's iterations ran
 
 # the rules it shares with the single run's loop (compiled.py's, bound by ``load``), and
 # the functions ``load`` compiles (those in _INLINE inlined where they are called)
-_RULES = ("_grown", "_shrunk", "_too_small", "_due_rows")
-_grown = _shrunk = _too_small = _due_rows = None
+_RULES = ("_grown", "_shrunk", "_too_small", "_due_rows", "_weights")
+_grown = _shrunk = _too_small = _due_rows = _weights = None
 _COMPILED = ("_apply", "_base", "_point", "_check", "_weighted", "_steps")
 _INLINE = ("_apply",)
 _SOURCES = (__file__, *compiled._SOURCES)
@@ -313,7 +313,7 @@ def _steps(act, it_max, G, C, MC, PAR, dom, flt, flags, W, tabs, st, ist, why):
             v = wv[j]
             h_retry = _shrunk(ht[j], err[j])
             if _too_small(h_retry, Tw[j]):
-                why[v] = 14
+                why[v] = TOO_SMALL
                 alive[j] = False
                 continue
             rejected[v] += 1
@@ -343,13 +343,13 @@ def _steps(act, it_max, G, C, MC, PAR, dom, flt, flags, W, tabs, st, ist, why):
                 continue
             v = wv[j]
             if bad[j]:
-                why[v] = 10
+                why[v] = SURFACE
                 alive[j] = False
                 continue
             j_end, end_row = _due_rows(k_next[v], n_tot[v], n_grid[v], sT[v], Tew[j],
                                        Tw[j] + ht[j])
             if end_row:
-                why[v] = 12
+                why[v] = END_ROW
                 alive[j] = False
                 continue
             take[j] = True
@@ -385,10 +385,7 @@ def _steps(act, it_max, G, C, MC, PAR, dom, flt, flags, W, tabs, st, ist, why):
                         for i in range(n_sig):
                             Ybuf[off[v] + kr, i] = E1[i, j]
                     continue
-                th = (kr * sT[v] - Tw[j]) / ht[j]
-                for q in range(7):
-                    wq[q] = PD[q, 0] * th + PD[q, 1] * th ** 2 + PD[q, 2] * th ** 3 \
-                        + PD[q, 3] * th ** 4
+                _weights(PD, (kr * sT[v] - Tw[j]) / ht[j], wq)
                 for i in range(n_int):
                     acc = 0.0
                     for q in range(7):
@@ -606,7 +603,7 @@ class BatchFast:
                bc.float_block, bc.flag_block, tuple(self.W), self.tabs, st, ist, self.why)
         self.steps += int(sp.steps[act].sum()) - before
         w = self.why[act]
-        return act[(w >= 10) | (w == BUDGET)]
+        return act[(w >= SURFACE) | (w == BUDGET)]
 
 
 def load():

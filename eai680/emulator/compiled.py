@@ -59,8 +59,9 @@ OPS = {name: i for i, name in enumerate(TAPE_OPS)}   # the TAPE operations' code
 # why the loop stopped (``_advance``'s return): the end, the budget's turn, a full chunk,
 # or a step handed back to the stepper, by its cause (the counts are Fast.why's)
 END, BUDGET, CHUNK = 0, 2, 3
-HANDED_BACK = {10: "a surface, a fault or a domain", 11: "an overload threshold or peak",
-               12: "the end row", 13: "the stiffness test", 14: "a retry too small"}
+SURFACE, OVERLOAD, END_ROW, STIFF, TOO_SMALL = 10, 11, 12, 13, 14
+HANDED_BACK = {SURFACE: "a surface, a fault or a domain", OVERLOAD: "an overload threshold or peak",
+               END_ROW: "the end row", STIFF: "the stiffness test", TOO_SMALL: "a retry too small"}
 _SOURCES = (__file__, dopri.__file__, solver.__file__)
 
 
@@ -280,12 +281,30 @@ def program(circ, check_sqrt):
 # the rules it shares with the stepper; ``load`` compiles these and every function below
 _grown, _shrunk, _too_small = dopri.grown, dopri.shrunk, dopri.too_small
 _stiff_count, _due_rows = dopri.stiff_count, solver.due_rows
-_COMPILED = ("_grown", "_shrunk", "_too_small", "_stiff_count", "_due_rows", "_rows", "_base",
+_COMPILED = ("_grown", "_shrunk", "_too_small", "_stiff_count", "_due_rows", "_weights",
+             "_interpolate", "_rows", "_base",
              "_signals", "_dx", "_clear", "_advance")
 # inlined where they are called: a call passes the Program's arrays, and numba counts a
 # reference to each array a function reads on the way in and out, which took most of a
 # run's loop time (appendix-c: _advance 5.5 ms a run called, 2.2 ms inlined)
-_INLINE = ("_rows", "_base", "_signals", "_dx", "_clear")
+_INLINE = ("_weights", "_interpolate", "_rows", "_base", "_signals", "_dx", "_clear")
+
+
+def _weights(PD, theta, w):
+    """w = the dense output's weights at fraction theta of the step (dopri.dense's P @
+    [theta, theta^2, theta^3, theta^4]); the sweep's loop (batchjit.py) uses it too."""
+    for q in range(PD.shape[0]):
+        w[q] = PD[q, 0] * theta + PD[q, 1] * theta ** 2 + PD[q, 2] * theta ** 3 \
+            + PD[q, 3] * theta ** 4
+
+
+def _interpolate(x, h, K, w, out):
+    """out = x + h * (K.T @ w): the interpolant with weights w (dopri.dense, dense_mid)."""
+    for j in range(x.shape[0]):
+        acc = 0.0
+        for q in range(K.shape[0]):
+            acc += K[q, j] * w[q]
+        out[j] = x[j] + h * acc
 
 
 def _rows(ptr, src, coef, v, out, at):
@@ -455,7 +474,7 @@ def _advance(p, st, it, x, f0, y_prev, peaks, over, lpeak, thr_c, amps, bT, bY, 
         if not err <= 1.0:
             h_retry = _shrunk(h, err)
             if _too_small(h_retry, T):
-                why = 14
+                why = TOO_SMALL
                 break
             rejected += 1
             nfev += 6
@@ -468,18 +487,14 @@ def _advance(p, st, it, x, f0, y_prev, peaks, over, lpeak, thr_c, amps, bT, bY, 
             ff += (K[6, j] - K[5, j]) ** 2
         s2, ns2 = _stiff_count(stiff, nonstiff, h, ff, dd)
         if s2 >= stiff_steps:
-            why = 13
+            why = STIFF
             break
         # ---- the middle (dopri.dense_mid) and the checks at both points
-        for j in range(n):
-            acc = 0.0
-            for q in range(7):
-                acc += K[q, j] * PM[q]
-            xm[j] = x[j] + h * acc
+        _interpolate(x, h, K, PM, xm)
         _base(p, xm, b, u, regs)
         _signals(p, b, ext_m, w[:0])
         if not (_clear(p, ext_m, runaway) and _clear(p, ext_1, runaway)):
-            why = 10
+            why = SURFACE
             break
         quiet = True
         for a in range(n_amp):
@@ -493,14 +508,14 @@ def _advance(p, st, it, x, f0, y_prev, peaks, over, lpeak, thr_c, amps, bT, bY, 
             elif bm > thr or c > thr:
                 quiet = False
         if not quiet:
-            why = 11
+            why = OVERLOAD
             break
         # ---- the sample rows due (solver._Samples.due, ._samples)
         T1 = T + h
         j_end, end_row = _due_rows(k, rows, n_grid, dT, T_end, T1)
         cnt = j_end - k
         if end_row or cnt - room > oT.shape[0]:
-            why = 12
+            why = END_ROW
             break
         # ---- nothing to hand back: the step is taken
         nfev += 7
@@ -520,15 +535,8 @@ def _advance(p, st, it, x, f0, y_prev, peaks, over, lpeak, thr_c, amps, bT, bY, 
                     row, Tr, Yr = r - (cnt - n_over), oT, oY
                 Tr[row] = (k + r) * dT
                 if r < inner:
-                    th = ((k + r) * dT - T) / h
-                    for q in range(7):
-                        w[q] = PD[q, 0] * th + PD[q, 1] * th ** 2 + PD[q, 2] * th ** 3 \
-                            + PD[q, 3] * th ** 4
-                    for j in range(n):
-                        acc = 0.0
-                        for q in range(7):
-                            acc += K[q, j] * w[q]
-                        xr[j] = x[j] + h * acc
+                    _weights(PD, ((k + r) * dT - T) / h, w)
+                    _interpolate(x, h, K, w, xr)
                     _base(p, xr, b, u, regs)
                     _rows(p[_F_PTR], p[_F_SRC], p[_F_COEF], b, Yr[row], 0)
                 else:
