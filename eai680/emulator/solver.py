@@ -100,6 +100,8 @@ STIFF_ZERO = 1e-12       # modes this much slower than the fastest count as zero
 SINK_CHUNK_ROWS = 4096   # rows handed to a sink at a time
 MEMORY_TRACE_BYTES = 2 ** 30  # a trace kept in memory (no sink) may take this much
 PROGRESS_STEPS = 500     # steps between progress calls and wall-time checks
+JIT_ASK_STEPS = 50       # steps between asking whether to load the compiled path (auto:
+                         # after compiled.JIT_AFTER = 0.3 s, some 3000 numpy steps)
 SAMPLE_SINGLE_MAX = 3    # a step's inner sample rows up to this many are evaluated one by
                          # one: measured on the copying patch, a row costs ~7 us alone and
                          # a batch ~17 us + 1.4 us a row (2 rows 14 against 21 us, 3 rows
@@ -986,9 +988,12 @@ class _Stepper:
         self.f0, self.y_prev, _, _ = self.rhs(self.x)
 
     # --------------------------------------------------------------- budget
-    def _budget(self):
+    def _spent(self):
         st = self.stats
-        n = st["steps"] + st["rejected"] + st["events"]   # (an event costs about a step)
+        return st["steps"] + st["rejected"] + st["events"]   # (an event costs about a step)
+
+    def _budget(self):
+        n = self._spent()
         if n > self.max_steps:
             raise self.fault("solver", self.T, over_steps(self.max_steps, self.T, self.T_end)
                              + self._why_slow())
@@ -999,7 +1004,7 @@ class _Stepper:
                                  f"{self.max_wall:g} s of wall time (it reached "
                                  f"T={self.T:.6g} s of {self.T_end:.6g} s){self._why_slow()}")
             if self.progress is not None:
-                self.progress(self.T, self.T_end, st["steps"], wall)
+                self.progress(self.T, self.T_end, self.stats["steps"], wall)
 
     def _why_slow(self):
         if self.stiff_told:
@@ -1129,11 +1134,14 @@ class _Stepper:
             raise self.fault("solver", 0.0, refused)
         h = self.ctl.first(self.x, self.f0, T_end, self.model.sample_T)
         from . import compiled           # (it compiles rules of this module)
-        fast = None
+        # whether to take the compiled path is asked at the start, then every JIT_ASK_STEPS
+        fast, ask = None, 0
         while self.T < T_end * (1 - END_RTOL) and self.halted is None:
             self._budget()
-            if fast is None and len(self.x) and compiled.wanted(time.monotonic() - self.t0):
-                fast = compiled.Fast(self)
+            if fast is None and len(self.x) and self._spent() >= ask:
+                ask = self._spent() + JIT_ASK_STEPS
+                if compiled.wanted(time.monotonic() - self.t0):
+                    fast = compiled.Fast(self)
             if fast is not None and not self.implicit and self.sliding is None:
                 h, mine = fast.advance(self, h, T_end)
                 if not mine:
