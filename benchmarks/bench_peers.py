@@ -61,6 +61,7 @@ PATCH = os.path.join(ROOT, "patches", "copying_system.patch")
 EMULATOR_RTOLS = (1e-4, 1e-6, 1e-8)    # (1e-8: the default, DEFAULT_RTOL)
 SCIPY_RTOLS = (1e-4, 1e-6, 1e-8, 1e-10)
 SCIPY_METHODS = ("RK45", "DOP853", "LSODA")
+SCIPY_ATOL = [1e-13, 1e-11, 1e-8, 1e-14]   # Y_c in, Ydot_c in/s, P_L psi, CTN in-s
 REFERENCE_RTOL = 1e-12
 MATCHED_RTOLS = (1e-6, 1e-8)     # emulator runs each peer is matched against
 DEFAULT_RTOL = DEFAULTS["rtol"]  # the emulator's own default
@@ -139,7 +140,7 @@ class Table:
 # ------------------------------------------------------------ 1. appendix-c
 def copying_rhs(p):
     """The unscaled copying-system equations written by hand, as a user of scipy would
-    (the equations of tests/reference/physics.py's docstring; ramp input, e_o >= 0)."""
+    (the equations of tests/reference/physics.py's docstring; ramp or step input, e_o >= 0)."""
     Kv = p["C_d"] * p["G_a"] / math.sqrt(p["rho"])
     Kh = math.sqrt(2.0 / p["rho"]) * p["C_d"] * p["A_h"]
     k = 2.0 * p["beta_e"] / p["V_o"]
@@ -147,7 +148,7 @@ def copying_rhs(p):
     A, B, m, G_m, e_o, P_s, L_t = (p[n] for n in ("A", "B", "m", "G_m", "e_o", "P_s", "L_t"))
     F1, F2, eps, omega, rate, X_total = (p[n] for n in ("F1", "F2", "eps", "omega", "Xdot_c",
                                                         "X_total"))
-    t_stop = X_total / abs(rate)
+    t_stop = 0.0 if p.get("step") else X_total / abs(rate)   # a step: X_total from t > 0
 
     def rhs(t, y):
         Y, V, P, _ = y
@@ -203,7 +204,7 @@ def bench_single(table, repeat, quick):
         for rtol in SCIPY_RTOLS[1:3] if quick else SCIPY_RTOLS:
             def solve():
                 return solve_ivp(rhs, (0.0, until), [0.0, 0.0, 0.0, 0.0], method=method,
-                                 t_eval=t_eval, rtol=rtol, atol=[1e-13, 1e-11, 1e-8, 1e-14])
+                                 t_eval=t_eval, rtol=rtol, atol=SCIPY_ATOL)
             t_s, sol = median_time(solve, repeat)
             if not sol.success or sol.y.shape[1] != len(t_eval):
                 table.add("appendix-c", f"scipy {method} rtol {rtol:g}", t_s,
@@ -366,10 +367,17 @@ def bench_block_simulators(table, repeat, quick, single):
 
 # ------------------------------------------------------------------ 5. no load
 def bench_noload(table, repeat, quick):
-    """{no-load case: its run time / the loaded case's of the same computer time}."""
-    out = {}
+    """({no-load case: its run time / the loaded case's of the same computer time},
+    {no-load case: (least, largest) of the same ratio for scipy's solvers on the
+    hand-written unscaled equations at the emulator's default rtol}).
+
+    The peers' ratio says what the equations themselves ask: with no load the hydraulic
+    resonance rings, undamped, for most of the run, and P_L changes sign again and again
+    under the sqrt|P_L| hole flow, so every solver needs many more steps there."""
+    from scipy.integrate import solve_ivp
+    out, peers = {}, {}
     for case, until, loaded, loaded_until in NOLOAD_PAIRS:
-        runs = []
+        runs, scipy_runs = [], {}
         for c, u in ((case, until), (loaded, loaded_until)):
             m = eai680.compile_patch(PATCH, case=c, until=u)
             if quick:
@@ -380,9 +388,23 @@ def bench_noload(table, repeat, quick):
                       st["rhs_evaluations"], note=f"{st['steps']} steps, {st['rejected']} "
                       f"rejected, {st['events']} events")
             runs.append(t)
+            rhs, rtol = copying_rhs(dict(m.values.params)), m.values.machine["rtol"]
+            t_end = m.until_T / m.time_scale
+            for method in SCIPY_METHODS:
+                ts, sol = median_time(lambda: solve_ivp(rhs, (0.0, t_end), [0.0] * 4,
+                                                        method=method, rtol=rtol,
+                                                        atol=SCIPY_ATOL), repeat)
+                scipy_runs.setdefault(method, []).append((ts, sol.nfev))
         out[case] = runs[0] / runs[1]
         table.add("no load", f"  {case} / {loaded}", note=f"{out[case]:.1f}x (target <= 2x)")
-    return out
+        ratios = []
+        for method, ((t_a, n_a), (t_b, n_b)) in scipy_runs.items():
+            ratios.append(t_a / t_b)
+            table.add("no load", f"  scipy {method} rtol {rtol:g}, unscaled equations",
+                      note=f"{case} / {loaded}: {t_a / t_b:.1f}x the time, "
+                      f"{n_a / n_b:.1f}x the evaluations ({n_a} / {n_b})")
+        peers[case] = (min(ratios), max(ratios))
+    return out, peers
 
 
 # ------------------------------------------------------------------ 6. memory
@@ -460,10 +482,12 @@ def add_targets(table, got):
         row("single run within 10x of LSODA at matched accuracy (default rtol)",
             "LSODA never as accurate" if r is None else f"{r:.2f}x (LSODA at rtol {rtol:g})",
             r is not None and r <= 10)
-    for what, key, limit, fmt in (("no-load case within 2x of a loaded case", "noload", 2.0,
-                                   "{:.1f}x"),):
-        for case, r in got.get(key, {}).items():
-            row(f"{case}: {what}", fmt.format(r), r <= limit)
+    if "noload" in got:
+        ratios, peers = got["noload"]
+        for case, r in ratios.items():
+            lo, hi = peers[case]
+            row(f"{case}: no-load case within 2x of a loaded case",
+                f"{r:.1f}x (scipy on the unscaled equations: {lo:.1f}-{hi:.1f}x)", r <= 2.0)
     osc = got.get("oscillators", {})
     if osc:
         worst = max(osc, key=lambda n: osc[n][1])

@@ -28,12 +28,11 @@ sys.path.insert(0, ROOT)
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import eai680  # noqa: E402
-from bench_peers import copying_rhs  # noqa: E402  (the hand-written unscaled equations)
+from bench_peers import SCIPY_ATOL, copying_rhs  # noqa: E402  (the hand-written equations)
 
 PATCH = os.path.join(ROOT, "patches", "copying_system.patch")
 CASE = "appendix-c"
 LSODA_RTOL = 1e-8
-LSODA_ATOL = [1e-13, 1e-11, 1e-8, 1e-14]   # Y_c in, Ydot_c in/s, P_L psi, CTN in-s
 
 
 def measure(n_omega=40, n_ga=25, lsoda_every=1, until=None, out=sys.stdout):
@@ -56,7 +55,7 @@ def measure(n_omega=40, n_ga=25, lsoda_every=1, until=None, out=sys.stdout):
         p = dict(base, omega=sw.value("omega")[v], G_a=sw.value("G_a")[v])
         t0 = time.perf_counter()
         sol = solve_ivp(copying_rhs(p), (0.0, until), [0.0, 0.0, 0.0, 0.0], method="LSODA",
-                        rtol=LSODA_RTOL, atol=LSODA_ATOL)
+                        rtol=LSODA_RTOL, atol=SCIPY_ATOL)
         t_lsoda += time.perf_counter() - t0
         timed += 1
         if sol.success and sw.status[v] in ("ok", "overload"):
