@@ -253,6 +253,12 @@ def bench_sweep(table, repeat, quick, single):
     table.add("sweep", "appendix-c single run (compile + run)", f["single"])
     table.add("sweep", f"eai680.sweep, {n} variants, one batch", f["sweep"],
               note=f"{f['sweep'] / f['single']:.1f}x the single run (target <= 10x)")
+    ratio = f["variant_steps"] / f["single_steps"]
+    table.add("sweep", "  steps: the sweep's variant-steps / the single run's",
+              note=f"{f['variant_steps']} / {f['single_steps']} = {ratio:.0f}x: at 10x the "
+              f"single run a variant-step could cost {1e9 * 10 * f['single'] / f['variant_steps']:.0f}"
+              f" ns, the single run's step costs {1e9 * f['single'] / f['single_steps']:.0f} ns "
+              "(compile included)")
     table.add("sweep", f"loop of {n} scipy LSODA runs", f["lsoda_loop"],
               note=f"the sweep is {f['lsoda_loop'] / f['sweep']:.2f}x faster (target >= 10x)")
     return f

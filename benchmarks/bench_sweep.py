@@ -79,7 +79,8 @@ def measure(n_omega=40, n_ga=25, lsoda_every=1, until=None, out=sys.stdout):
     for what, wall, note in rows if out is not None else ():
         print(f"{what:<{w}}  {wall:>10}  {note}", file=out)
     return {"single": t_single, "sweep": t_sweep, "lsoda_loop": t_loop, "variants": n,
-            "per_variant": t_sweep / n}
+            "per_variant": t_sweep / n, "single_steps": single.result.stats["steps"],
+            "variant_steps": sum(steps)}
 
 
 def main(argv=None):
