@@ -94,14 +94,39 @@ def pushes_back_rows(surfaces, x, f, bits, which):
     states (x + d f, then x - d f) evaluated in one call, ``surfaces(X)`` giving the
     surface values (2 * rows, surfaces) of the rows' latched circuits (the single run's
     circuit, or a sweep's variants twice over)."""
+    moving, rate = _rates_along(surfaces, x, f)
+    return moving & np.all(~which | (np.where(bits, rate, -rate) > 0), axis=-1)
+
+
+def _rates_along(surfaces, x, f):
+    """(moving, rate): per row of x and f (rows, integrators) whether f is not zero, and
+    dg/dT of every surface along f by central differences, the 2 * rows displaced states
+    evaluated in one call (``pushes_back_rows``). The displacement and the difference are
+    ``_rates``'s arithmetic, so a rate is the one ``slides`` gets from the same surfaces."""
     size = np.max(np.abs(f), axis=-1, initial=0.0)
     moving = size > 0
     d = (SLIDE_DIFF * np.maximum(1.0, np.max(np.abs(x), axis=-1, initial=0.0))
          / np.where(moving, size, 1.0))[:, None]
     g = surfaces(np.concatenate((x + d * f, x - d * f)))
     n = len(x)
-    rate = (g[:n] - g[n:]) / (2 * d)
-    return moving & np.all(~which | (np.where(bits, rate, -rate) > 0), axis=-1)
+    return moving, (g[:n] - g[n:]) / (2 * d)
+
+
+def may_slide(circ, x, f, bits):
+    """Per surface, whether at x the latched field f carries g toward 0 from the side of
+    its bit (g falling for a set bit): the side the run is on pushes onto the surface,
+    which sliding needs of both sides (``slides``: d0 > 0 > d1). Where it carries g on
+    away (a crossing, the common case) ``slides`` has nothing to find, and neither the
+    other side's circuit nor its regime is needed. The rate is ``slides``'s own for that
+    side (the same displacement and difference) wherever the surface does not read the
+    switch it drives (g is then the same under either bit); one evaluation of two
+    states for every surface at once (rounding 0 and NaN to no)."""
+    def surfaces(X):
+        _, y, aux, rd = circ.deriv(X)
+        return circ.surface_values(y, aux, rd)
+
+    moving, rate = _rates_along(surfaces, x[None], f[None])
+    return moving[0] & np.where(bits, rate[0] < 0, rate[0] > 0)
 
 
 class Sliding:

@@ -80,7 +80,7 @@ from . import rosenbrock
 from .circuit import Circuit, peak_rows
 from .dopri import (NONSTIFF_STEPS, STABILITY_LIMIT, UNDERFLOW, StepControl, StiffnessTest, dense,
                     dense_many, dense_mid, dp_step, jacobian)
-from .sliding import Sliding, pushes_back, slides
+from .sliding import Sliding, may_slide, pushes_back, slides
 
 __all__ = ["simulate", "RunResult", "Overload", "Chatter", "SampleSink", "MemorySink", "trace_rows"]
 
@@ -870,14 +870,15 @@ class _Stepper:
 
     def _flip(self):
         """Flip every bit its surface disagrees with at the current instant, repeatedly;
-        return the surfaces that flipped."""
+        return the surfaces that flipped and the latched circuit's deriv at the state."""
         circ, model = self.circ, self.model
         flipped = np.zeros(len(self.bits), dtype=bool)
         for _ in range(MAX_EVENT_CASCADE):
-            _, ye, auxe, rde = circ.deriv(self.x)
+            out = circ.deriv(self.x)
+            _, ye, auxe, rde = out
             flip = _mismatch(self.bits, circ.surface_values(ye, auxe, rde))
             if not flip.any():
-                return flipped
+                return flipped, out
             flipped |= flip
             was_reset = circ.resetting()
             y_before = ye
@@ -941,13 +942,15 @@ class _Stepper:
             out.append(self._latched(bits))
         return out
 
-    def _try_slide(self, flipped):
-        """Enter sliding on the first flipped surface that both sides push onto. With no
-        integrator nothing moves along a surface: a flip is then an algebraic chatter,
-        which the Zeno check reports."""
+    def _try_slide(self, flipped, f):
+        """Enter sliding on the first flipped surface that both sides push onto (f: the
+        latched field at the state). Only a surface the side the run is now on pushes onto
+        is tried (sliding.may_slide): a crossing carried on away from it latches no
+        neighbour regime. With no integrator nothing moves along a surface: a flip is
+        then an algebraic chatter, which the Zeno check reports."""
         if not len(self.x):
             return
-        for j in np.flatnonzero(flipped):
+        for j in np.flatnonzero(flipped & may_slide(self.circ, self.x, f, self.bits)):
             c0, c1 = self._circuits_for(j)
             rates = slides(c0, c1, j, self.x)
             if rates is not None:
@@ -981,11 +984,13 @@ class _Stepper:
             d0, minus_d1 = self.sliding[0].exits(self.x)
             side = False if d0 <= 0 < minus_d1 else True if minus_d1 <= 0 < d0 else None
             self._end_slide(side)
-        flipped = self._flip()
+        flipped, out = self._flip()
         self._zeno(flipped)
         if flipped.any():
-            self._try_slide(flipped)
-        self.f0, self.y_prev, _, _ = self.rhs(self.x)
+            self._try_slide(flipped, out[0])
+        if self.sliding is not None:
+            out = self.rhs(self.x)
+        self.f0, self.y_prev = out[0], out[1]
 
     # --------------------------------------------------------------- budget
     def _spent(self):
