@@ -800,15 +800,17 @@ class _Stepper:
             return None
         g, bits = self._switch_values(outm[1], outm[2], outm[3], xm)
         cr = _mismatch(bits, g)
-        window = (0.0, 0.5)
+        window, u_mid = (0.0, 0.5), 1.0
         if not cr.any():
-            g, bits = self._switch_values(out1[1], out1[2], out1[3], x1)
-            cr = _mismatch(bits, g)
-            window = (0.5, 1.0)
+            g_end, bits = self._switch_values(out1[1], out1[2], out1[3], x1)
+            cr = _mismatch(bits, g_end)
+            window, u_mid = (0.5, 1.0), 0.0
             if not cr.any():
                 return None
         a, b = window
-        values = {}
+        # the middle is one end of the window: its point is known (dense at 0.5 is
+        # dense_mid, the same numbers), so the search does not evaluate it again
+        values = {u_mid: (g, outm)}
 
         def at(u):
             """(switch values, rhs) at fraction u of the window (each point once)."""
