@@ -248,6 +248,25 @@ def test_sliding_ends_where_one_side_stops_pushing(tmp_path):
     assert r.events[-1][1:] == ("C01", "logic", False)
 
 
+def test_only_a_surface_pushed_onto_from_the_side_taken_is_tried_for_sliding(monkeypatch,
+                                                                             tmp_path):
+    """A crossing that carries on away from its surface cannot slide there (sliding
+    needs both sides to push onto it), so the sliding test, which latches the circuit of
+    the other side, is not asked: the no-load case crosses P_L = 0 26 times, its events
+    flipping two surfaces at once (each flip's other side a regime the run never
+    takes), and asks it never. The chattering comparator is still asked and slides."""
+    from eai680.emulator import solver
+
+    asked = []
+    slides = solver.slides
+    monkeypatch.setattr(solver, "slides", lambda *a: asked.append(a[2]) or slides(*a))
+    r = eai680.run("patches/copying_system.patch", case="noload-ramp")
+    assert r.result.stats["events"] == 26 and not r.result.chatter
+    assert asked == []
+    r = eai680.run(_write(tmp_path, CHATTER))
+    assert len(asked) == 1 and len(r.result.chatter) == 1
+
+
 def test_comparator_with_hysteresis_still_oscillates(tmp_path):
     """Hysteresis is a real relaxation oscillation, not sliding: x runs between -h/2 and
     +h/2 (h = 0.2) at 0.5 MU/s: the first flip at x = -0.1 (T = 1.2), then one every 0.4 s."""

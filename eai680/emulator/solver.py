@@ -26,7 +26,8 @@ the sliding flow in sliding.py):
    regime seen lately keeps its latched circuit (REGIME_CACHE), so flipping back costs
    no re-latching.
 4. Sliding. When a flipped surface pushes back from both sides (a comparator switching
-   a switch in its own loop, no hysteresis) the run follows Filippov's sliding flow on
+   a switch in its own loop, no hysteresis; the other side is asked only where the side
+   taken pushes onto the surface, sliding.may_slide) the run follows Filippov's sliding flow on
    it (sliding.py) instead of chattering, until one side stops pushing back; each
    episode is reported (element, where, how long, the flips a real comparator with the
    machine's switch_time would make). A surface that still flips ZENO_FLIPS times
@@ -114,8 +115,9 @@ REGIME_CACHE = 32        # circuits kept latched, one per regime (a sliding flow
                          # test need two or three latched at once): flipping back to a regime
                          # seen lately costs no re-latching (set_bits re-latches every group,
                          # and condenses the rows of a regime that circuit has not seen);
-                         # the copying patch's cases visit up to ~30, counting the sliding
-                         # test's neighbours (8 re-latched 113-217 times a run)
+                         # the copying patch's cases latch up to 7 (the sliding test
+                         # latches the other side only of a surface that may slide:
+                         # sliding.may_slide; before, its neighbours made up to 23)
 IMPLICIT_GAIN = 4.0      # switch to the implicit method (rosenbrock.py) only where it lets
                          # the step grow past this many times the explicit stability limit
                          # (max_step bounds the gain): a RODAS4 step costs about three
