@@ -308,3 +308,21 @@ def test_without_numba_runs_take_the_numpy_path(monkeypatch, tmp_path):
     monkeypatch.setenv(compiled.JIT_ENV, "0")
     ref = simulate(eai680.compile_patch(COPYING, case="appendix-c", until=0.05)).Y
     np.testing.assert_array_equal(np.load(out), ref)
+
+
+def test_old_caches_of_other_sources_are_removed_and_the_used_one_kept(tmp_path):
+    """The cache in use is marked used; a sibling unused for CACHE_KEEP_DAYS goes, a
+    recent sibling and anything not a jit- cache stay."""
+    day = 86400.0
+    now = 1e9
+    used, old, recent, other = (tmp_path / n for n in ("jit-aa", "jit-old", "jit-new", "x"))
+    for d in (used, old, recent, other):
+        d.mkdir()
+        (d / "f.nbi").write_text("")
+        os.utime(d, (now - 400 * day, now - 400 * day))
+    os.utime(recent, (now - (compiled.CACHE_KEEP_DAYS - 1) * day,) * 2)
+    compiled._keep_cache(str(used), now=now)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["jit-aa", "jit-new", "x"]
+    assert os.path.getmtime(used) == now
+    compiled._keep_cache(str(tmp_path / "jit-fresh"), now=now)   # a new one is made
+    assert (tmp_path / "jit-fresh").is_dir() and used.is_dir()

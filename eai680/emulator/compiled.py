@@ -38,6 +38,8 @@ from __future__ import annotations
 import hashlib
 import importlib.util
 import os
+import shutil
+import time
 from pathlib import Path
 
 import numpy as np
@@ -55,6 +57,9 @@ JIT_AFTER = 0.3            # s: a run that takes this much wall time on the nump
                            # so a short run never pays it and a long one pays it once
 COMPARE_TOL = 1e-9         # MU: the two paths' traces agree this well (tests/test_compiled.py):
                            # far inside the solver's own error (rtol 1e-6 of the state)
+CACHE_KEEP_DAYS = 30       # a cache of other sources unused this long is removed when a cache
+                           # is made (each version of the sources makes its own, 1-2 MB; a
+                           # checkout that pulls often piled up 115 MB in a week)
 OPS = {name: i for i, name in enumerate(TAPE_OPS)}   # the TAPE operations' codes
 # why the loop stopped (``_advance``'s return): the end, the budget's turn, a full chunk,
 # or a step handed back to the stepper, by its cause (the counts are Fast.why's)
@@ -71,6 +76,24 @@ def _cache_dir(sources=_SOURCES):
     digest = hashlib.sha256(b"".join(Path(f).read_bytes() for f in sources)).hexdigest()[:16]
     root = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     return os.path.join(root, "eai680", f"jit-{digest}")
+
+
+def _keep_cache(path, now=None):
+    """Mark the cache ``path`` used now (its directory's mtime) and remove its siblings,
+    the caches of other versions of the sources, unused for CACHE_KEEP_DAYS. Best effort:
+    a cache that cannot be marked or removed stays (numba then works as before)."""
+    now = time.time() if now is None else now
+    try:
+        os.makedirs(path, exist_ok=True)
+        os.utime(path, (now, now))
+        parent = os.path.dirname(path)
+        for name in os.listdir(parent):
+            other = os.path.join(parent, name)
+            if (name.startswith("jit-") and other != path and os.path.isdir(other)
+                    and now - os.path.getmtime(other) > CACHE_KEEP_DAYS * 86400):
+                shutil.rmtree(other, ignore_errors=True)
+    except OSError:
+        pass
 
 
 _numba = None               # the numba module, once ``load`` has compiled the loop
@@ -125,6 +148,7 @@ def jit_names(g, names, sources, inline=()):
     and a sweep's, batchjit.py.)"""
     import numba
     before, numba.config.CACHE_DIR = numba.config.CACHE_DIR, _cache_dir(sources)
+    _keep_cache(numba.config.CACHE_DIR)
     try:    # (a dispatcher takes its cache's place when it is made: then put back)
         for name in names:
             how = {"inline": "always"} if name in inline else {}
