@@ -90,6 +90,22 @@ class FieldSpec:
     choices: tuple = ()
 
 
+def field_names(fields) -> frozenset:
+    """Every name the expressions among an element's field values read (its numbers, its
+    breakpoints, its label's scale): what its compiled numbers may depend on, besides the
+    setting its id is given (a case, --set) and the machine settings."""
+    out = set()
+    for v in fields.values():
+        if isinstance(v, ExprField):
+            out |= v.expr.names
+        elif isinstance(v, Label) and v.scale is not None:
+            out |= v.scale.names
+        elif isinstance(v, Points):
+            for x, y in v.pts:
+                out |= x.names | y.names
+    return frozenset(out)
+
+
 #: The label field every kind with an analog output takes.
 LABEL = FieldSpec("label", "label", doc="computer variable, e.g. [-Ydot_c/10]")
 

@@ -141,6 +141,10 @@ class Integrator(Element):
             return IC_SIGN * self.ic_sign * y[self.ic_sig]
         return IC_SIGN * self.ic_const
 
+    def ic_reads(self):
+        """The signals ic_output reads."""
+        return [self.ic_sig] if self.ic_sig is not None else []
+
     def check_ic(self, ctx, x, y):
         """Report an IC input that depends on integrator outputs (x is not its IC at y),
         and an IC outside the limiter levels."""

@@ -13,7 +13,8 @@ stages ask the instance, in this order:
 6. at run time: ``row(bits)`` if it is linear once its regime bits are latched, else
    its ``group`` (a Group subclass) evaluates every element of the kind in a level as
    one numpy operation; state kinds (``is_state``) add ``d_row()``, ``operating(bits)``,
-   ``resetting(bits)``, ``ic_output(y)`` and ``check_ic(ctx, x, y)``;
+   ``resetting(bits)``, ``ic_output(y)`` (and ``ic_reads()``, the signals it reads) and
+   ``check_ic(ctx, x, y)``;
 7. the reports ask ``amplifier`` (overload check, amplifier-sheet row), ``state`` (an
    integrator-input row of the static check and the amplifier sheet) and, for the pot
    sheet, ``on_pot_sheet`` with the kind's ``setting(decl, values)`` and ``flag(k)``;
@@ -34,6 +35,14 @@ default)`` (evaluate a field, reporting errors), ``source(el, conn, what)`` ->
 gains), ``feedback_ref(el)``, ``logic(el, name)`` -> LogicIn or None, ``element(id)``,
 ``consumers(id)`` -> [(declaration, FieldSpec)] of the wires from an element,
 ``values``, ``machine``, ``n_sig`` and ``case_tag``. Kinds import nothing above blocks/.
+
+What a step reads, which a sweep's variants rely on (emulator/variants.py compiles
+only the elements a varied value reaches): each step changes only the element it is
+called on; ``connect`` reads the wires and the machine's gains; ``numbers`` and
+``surfaces`` read the element's own fields (their expressions' names:
+base.field_names), the setting its id is given (``values.set_pots``), the machine
+settings and the wires (``consumers``); ``feedback`` reads its own numbers and those
+of the elements its ``ref`` fields name (and theirs).
 """
 from __future__ import annotations
 
@@ -252,6 +261,11 @@ class Group:
         if not (hi.any() or lo.any()):
             return None
         return hi | lo, np.where(hi, self.clip, -self.clip)
+
+    def picks(self) -> bool:
+        """Every port read as a pick of one signal each, none as a product over all the
+        signals (where a value of another signal counts, as 0 * inf is nan)."""
+        return all(r.dtype.kind == "i" for r in self._readers)
 
     def inputs(self, y):
         """The port values at signals y (..., n_signals)."""

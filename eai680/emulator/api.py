@@ -20,6 +20,7 @@ from .edit import parse_items, semantic_diff, set_values, settings_diff
 from .patchfile import Patch, parse_file
 from .resolve import API_WORDS, CLI_WORDS, configurations, default_case, parse_overrides
 from .solver import RunResult, simulate
+from .variants import Variants
 
 __all__ = ["load", "compile_patch", "check", "run", "Run", "default_case", "configurations",
            "set_values", "parse_items", "semantic_diff", "settings_diff", "API_WORDS",
@@ -69,6 +70,11 @@ def compile_patch(patch, case: str | None = None, set=None, until: float | None 
     """
     if isinstance(patch, str):
         patch = load(patch)
+    return build_model(patch, case, _overrides(set, until, words))
+
+
+def _overrides(set, until, words):
+    """compile_patch's ``set`` and ``until`` as one Overrides; raises UsageError."""
     overrides = parse_overrides(_items(set, words), words)
     if until is not None:
         try:
@@ -79,7 +85,7 @@ def compile_patch(patch, case: str | None = None, set=None, until: float | None 
             raise UsageError(f"{words['until']} {until}: expected a positive number of problem "
                              "seconds")
         overrides.update(parse_overrides([("until", repr(float(until)))], words))
-    return build_model(patch, case, overrides)
+    return overrides
 
 
 def check(patch) -> tuple[Patch, list]:
@@ -190,9 +196,26 @@ def sweep(patch, case: str | None = None, vary=(), set=None, until: float | None
     items = list(vary.items()) if isinstance(vary, dict) else \
         [vary] if isinstance(vary, str) else list(vary)
 
+    return _sweep(patch, variant_compiler(patch, case, base, until, words), items, words,
+                  traces, progress)
+
+
+def variant_compiler(patch, case, set, until, words=API_WORDS):
+    """``compile_one(varied)``: compile_patch(patch, case, set + varied, until) for the
+    variants of a sweep, the (name, value) pairs ``varied`` naming the same names each
+    time: each is compiled from the first that compiled (variants.Variants), to the
+    same model and the same errors."""
+    if isinstance(patch, str):
+        patch = load(patch)
+    base, by_names = _items(set, words), {}
+
     def compile_one(varied):
-        return compile_patch(patch, case, base + varied, until, words=words)
-    return _sweep(patch, compile_one, items, words, traces, progress)
+        names = tuple(n for n, _ in varied)
+        v = by_names.get(names)
+        if v is None:
+            v = by_names[names] = Variants(patch, case, names)
+        return v.compile(_overrides(base + list(varied), until, words))
+    return compile_one
 
 
 def run(patch, case: str | None = None, set=None, until: float | None = None, *,

@@ -100,26 +100,41 @@ class CompiledModel:
         return out
 
 
+def state_of(el) -> dict:
+    """An element's attributes, its lists and dicts copied (a later phase fills ``surf``)."""
+    return {k: v.copy() if isinstance(v, (list, dict)) else v for k, v in vars(el).items()}
+
+
 def build_model(patch: Patch, case: str | None = None,
                   overrides: dict | None = None) -> CompiledModel:
     """Compile ``patch`` for ``case`` (None: its default_case); raise PatchErrors."""
-    values, diags = resolve(patch, case, overrides)
-    c = _Compiler(patch, values, diags)
-    model = c.build()
+    c, model = compiled(patch, case, overrides)
     if any(d.severity == "error" for d in c.diags):
         raise PatchErrors(c.diags)
     return model
 
 
+def compiled(patch, case, overrides, record=None):
+    """(the compiler, its model) for ``patch`` and ``case``, errors or not; ``record``, a
+    dict, keeps what the variants of a sweep reuse (variants.py)."""
+    values, diags = resolve(patch, case, overrides)
+    if record is not None:
+        record["resolve"] = list(diags)
+    c = _Compiler(patch, values, diags, record)
+    return c, c.build()
+
+
 class _Compiler:
     """The build, and the services a kind asks for while it compiles (``ctx``)."""
 
-    def __init__(self, patch, values, diags):
+    def __init__(self, patch, values, diags, record=None):
         self.patch, self.values, self.diags = patch, values, list(patch.warnings) + diags
         self.machine = values.machine
         self.case_tag = f" (case '{values.case}')" if values.case else ""
         self.used: set = set()
         self._consumers = None
+        self.record = record      # a dict that keeps what Variants reuses, or None
+        self.ic_circuit = None    # the Circuit the IC was settled on
 
     # ------------------------------------------------------- services to kinds
     def err(self, line, col, msg, sev="error"):
@@ -233,24 +248,24 @@ class _Compiler:
         ints = [el for el in els.values() if el.is_state]
         for i, el in enumerate(ints):
             el.state = i
-        for el in els.values():
-            el.connect(self)
-        for el in els.values():
-            el.numbers(self)
-        for el in els.values():
-            el.feedback(self)
-        self._labels(els)
+        rec = self.record
+        if rec is not None:
+            rec["pre"] = len(self.diags)
+        self._each("connect", lambda el: el.connect(self))
+        self._each("numbers", lambda el: el.numbers(self))
+        self._each("feedback", lambda el: el.feedback(self))
+        self._each("label", self._label)
+        n = len(self.diags)
         for el in els.values():
             if el.analog_output and el.id not in self.used and el.label is None:
                 self.err(el.decl.loc.line, el.decl.loc.col,
                          f"output of {el.id} is not used (not an input anywhere and no label)",
                          "warning")
         levels = self._levels(els)
+        if rec is not None:
+            rec["unused"] = (n, len(self.diags))
         surfs = []
-        for el in els.values():
-            for name, row, o0, o1 in el.surfaces(self):
-                el.surf[name] = len(surfs)
-                surfs.append(Surface(el.id, name, row, o0, o1))
+        self._each("surfaces", lambda el: self._surfaces(el, surfs))
         D = np.zeros((len(ints), len(signals)))
         for el in ints:
             for s, c in el.d_row():
@@ -261,24 +276,46 @@ class _Compiler:
                               np.zeros(len(ints)), amps, self.diags, ts,
                               m["until"] * ts, m["sample"] * ts)
         if not any(d.severity == "error" for d in self.diags):
+            if rec is not None:
+                rec["ic"] = len(self.diags)
             self._initial_state(model)
         return model
 
-    def _labels(self, els):
-        for el in els.values():
-            lab = el.decl.fields.get("label")
-            if lab is None:
-                continue
-            el.label = lab
-            if lab.name is not None and lab.name in self.decls:
-                self.err(el.decl.loc.line, lab.col, f"{el.id} label {lab.text}: '{lab.name}' is "
-                         "also an element id; a trace column would be ambiguous")
-                continue
-            if lab.scale is not None:
-                try:
-                    el.label_scale = lab.scale.evaluate(self.values.params)
-                except ExprError as exc:
-                    self.err(el.decl.loc.line, lab.col, f"{el.id} label {lab.text}: {exc}")
+    def _each(self, phase, step):
+        """``step(el)`` for every element in file order; with a record (Variants), each
+        element's state after the phase and the messages it gave (their slice)."""
+        rec = self.record
+        if rec is None:
+            for el in self.els.values():
+                step(el)
+            return
+        marks, states = rec.setdefault(phase, {}), rec.setdefault(phase + ":state", {})
+        for el in self.els.values():
+            n = len(self.diags)
+            step(el)
+            marks[el.id] = (n, len(self.diags))
+            states[el.id] = state_of(el)
+
+    def _label(self, el):
+        lab = el.decl.fields.get("label")
+        if lab is None:
+            return
+        el.label = lab
+        if lab.name is not None and lab.name in self.decls:
+            self.err(el.decl.loc.line, lab.col, f"{el.id} label {lab.text}: '{lab.name}' is "
+                     "also an element id; a trace column would be ambiguous")
+            return
+        if lab.scale is not None:
+            try:
+                el.label_scale = lab.scale.evaluate(self.values.params)
+            except ExprError as exc:
+                self.err(el.decl.loc.line, lab.col, f"{el.id} label {lab.text}: {exc}")
+
+    def _surfaces(self, el, surfs):
+        """Number the element's switching surfaces on from len(surfs) and add them."""
+        for name, row, o0, o1 in el.surfaces(self):
+            el.surf[name] = len(surfs)
+            surfs.append(Surface(el.id, name, row, o0, o1))
 
     # ------------------------------------------------------------- ordering
     def _levels(self, els):
@@ -354,7 +391,7 @@ class _Compiler:
             self._initial_state_quiet(model)
 
     def _initial_state_quiet(self, model):
-        circ = Circuit(model)
+        circ = self.ic_circuit = Circuit(model)
         x = np.zeros(len(model.integrators))
         y2 = None
         for _ in range(IC_PASSES):

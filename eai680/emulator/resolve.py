@@ -22,6 +22,10 @@ API_WORDS = {"set": "set", "case": "case=NAME", "until": "until="}
 #: How many patches' [parameters] values _base_params keeps: a sweep compiles one patch
 #: again and again (evaluating them was 30 of the 800 us of a copying-system compile)
 BASE_PARAMS_KEPT = 8
+#: How many override texts parse_overrides keeps parsed (an Expr is immutable): a sweep
+#: gives the same few values again and again (a 40 x 25 grid, 65 texts for 1,000
+#: variants), and parsing one was a fifth of compiling a variant from the template.
+OVERRIDES_PARSED_KEPT = 4096
 
 
 @dataclass
@@ -48,6 +52,12 @@ def _base_params(assignments) -> dict:
     """The [parameters] alone, evaluated (read only): a function of the (name, Expr)
     pairs, which are immutable, so kept for the next compile of the same patch."""
     return evaluate_all(dict(assignments))[0]
+
+
+@lru_cache(maxsize=OVERRIDES_PARSED_KEPT)
+def _parsed(text: str):
+    """parse_expr(text), kept (it raises, uncached, for a bad text)."""
+    return parse_expr(text)
 
 
 class Overrides(dict):
@@ -86,7 +96,7 @@ def parse_overrides(items, words=None) -> Overrides:
         if isinstance(text, (int, float)) and not isinstance(text, bool):
             text = repr(float(text))
         try:
-            out[name] = parse_expr(str(text))
+            out[name] = _parsed(str(text))
         except ExprError as exc:
             raise UsageError(f"{flag} {name}={text}: {exc}") from None
     return out
@@ -108,6 +118,76 @@ def configurations(patch: Patch) -> list:
 def resolve(patch: Patch, case: str | None = None, overrides: dict | None = None):
     """Return (Values, diagnostics). ``case=None`` uses the patch's default_case."""
     return _Resolver(patch, case, overrides).run()
+
+
+class Revalue:
+    """The Values of a sweep's variants from one variant's: every variant overrides the
+    same names (``varied``, parameters and pots) with other numbers, so only the
+    parameters that read them (``changed``, in the order the resolver evaluated them)
+    and the pots they set are evaluated again, each by the resolver's own expression;
+    every other number is the base's, bit for bit. ``ok`` is False where that does not
+    hold for any variant (a varied machine setting, a machine setting or the gains
+    reading a changed parameter, a parameter in error in the base); ``values`` returns
+    None for a variant whose evaluation raises (resolve it in full: its messages)."""
+
+    def __init__(self, patch, case, overrides, base: Values, base_diags, varied):
+        r = _Resolver(patch, case, overrides)
+        r._collect()
+        kinds = {n: patch.name_kind(n) for n in varied}
+        self.base, self.diags = base, list(base_diags)
+        self.params = [n for n in varied if kinds[n] == PARAMETER]
+        self.pots = [n for n in varied if kinds[n] == POT]
+        # what reads a varied parameter, through any chain of parameters
+        changed, grew = set(self.params), True
+        while grew:
+            grew = False
+            for name, ex in r.pexprs.items():
+                if name not in changed and ex.names & changed:
+                    changed.add(name)
+                    grew = True
+        self.changed = [n for n in base.params if n in changed]
+        self.pexprs = r.pexprs
+        #: the pots whose setting is evaluated again: varied, or forced by an expression
+        #: reading a changed parameter
+        self.pot_exprs = {pid: ex for pid, (ex, _) in r.pot_exprs.items()
+                          if pid in self.pots or ex.names & changed}
+        g = patch.machine_setting("gains")
+        reads = set()
+        for ex in r.mexprs.values():
+            reads |= ex.names
+        self.ok = (len(self.params) + len(self.pots) == len(kinds) and not base.bad_params
+                   and len(self.changed) == len(changed) and not reads & changed
+                   and all(pid in base.set_pots for pid in self.pot_exprs)
+                   and (g is None or not _reads_changed(g.text, changed)))
+
+    def values(self, overrides) -> Values | None:
+        """The Values of the variant with ``overrides`` (an Overrides of the same names as
+        the base's), or None when one of its evaluations raises."""
+        b = self.base
+        params = dict(b.params)
+        try:
+            for name in self.changed:
+                ex = overrides[name] if name in self.params else self.pexprs[name]
+                params[name] = ex.evaluate(params)
+            pots = dict(b.set_pots)
+            for pid, ex in self.pot_exprs.items():
+                pots[pid] = (overrides[pid] if pid in self.pots else ex).evaluate(params)
+        except ExprError:
+            return None
+        return Values(b.case, params, dict(b.machine), b.gains, set_pots=pots,
+                      set_pot_src=dict(b.set_pot_src), bad_params=b.bad_params,
+                      overridden=dict(b.overridden))
+
+
+def _reads_changed(text, changed) -> bool:
+    """Whether the comma-separated expressions ``text`` (the gains) read a changed name."""
+    for t in text.split(","):
+        try:
+            if parse_expr(t).names & changed:
+                return True
+        except ExprError:
+            return True
+    return False
 
 
 class _Resolver:
