@@ -25,6 +25,7 @@ from eai680.blocks.kind import Element, LogicIn
 from eai680.emulator import api, compile as compile_mod, patchfile
 from eai680.emulator import sweep as sweep_mod
 from eai680.emulator.circuit import Circuit
+from eai680.emulator.variants import Variants
 from eai680.errors import PatchErrors, UsageError
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -173,3 +174,139 @@ def test_ic_stops_only_when_settled(path, case, write_patch):
     assert model.x0.tobytes() == x.tobytes()
     if path == "chain":    # each link takes a pass: the 0.4 reaches A001 at the third
         assert np.all(model.x0 != 0.0), model.x0
+
+
+# ------------------------------------------------ the sweep's path: from a template
+def _template(compile_one):
+    """The Variants the sweep's compile entry keeps (one per tuple of varied names)."""
+    held = [c.cell_contents for c in compile_one.__closure__
+            if isinstance(c.cell_contents, dict) and c.cell_contents
+            and all(isinstance(v, Variants) for v in c.cell_contents.values())]
+    (by_names,) = held
+    (v,) = by_names.values()
+    return v
+
+
+def _through(compile_one, items) -> str:
+    try:
+        return "ok\n" + model_text(compile_one(items))
+    except PatchErrors as exc:
+        return "error\n" + "\n".join(f"{d} [{d.severity}]" for d in exc.diagnostics)
+    except UsageError as exc:
+        return f"usage\n{exc}"
+
+
+def _value(rng):
+    r = rng.random()
+    return 0.0 if r < 0.1 else -rng.uniform(0, 1) if r < 0.2 else \
+        rng.uniform(0, 2) if r < 0.8 else rng.uniform(0, 1e3)
+
+
+@pytest.mark.parametrize("path,case", CONFIGS,
+                         ids=[f"{os.path.basename(p)}:{c}" for p, c in CONFIGS])
+def test_variants_from_a_template_are_each_their_single_run(path, case):
+    """The same names varied over many values, as a sweep does (so most variants are
+    compiled from the template): each model, or each refusal, is the single run's."""
+    patch = eai680.load(path)
+    rng = random.Random(f"{SEED}:template:{os.path.basename(path)}:{case}")
+    names = [a.name for a in patch.parameters] + \
+        [e.id for e in patch.elements if patch.name_kind(e.id) == patchfile.POT]
+    for _ in range(3):
+        varied = rng.sample(names, min(len(names), rng.choice([1, 2])))
+        compile_one = api.variant_compiler(patch, case, None, None)
+        for _ in range(N_VARIANTS):
+            items = [(n, repr(_value(rng))) for n in varied]
+            assert _through(compile_one, items) == single(patch, case, items), items
+
+
+COPYING = os.path.join(ROOT, "patches", "copying_system.patch")
+
+
+def test_the_benchmark_sweep_compiles_once_in_full():
+    """omega x G_a of appendix-c: one full compile, the rest from the template, its IC
+    kept (no varied number reaches what the IC settle reads)."""
+    patch = eai680.load(COPYING)
+    compile_one = api.variant_compiler(patch, "appendix-c", None, None)
+    for omega in (10.0, 110.0, 300.0):
+        for ga in (0.05, 0.12, 0.2):
+            items = [("omega", repr(omega)), ("G_a", repr(ga))]
+            assert model_text(compile_one(items)) == single(patch, "appendix-c", items)[3:]
+    v = _template(compile_one)
+    assert v.full == 1 and v.template.ic_kept
+    assert v.template.dirty == ["P045", "P015", "P041"]
+
+
+FEEDBACK = """\
+[parameters]
+k = 0.5
+g = 0.25
+[elements]
+A001 int in=P002 ic=P003 label=[x/1]
+P002 pot in=A002 k=g
+P003 pot in=+1 k=0.5
+A002 sum in=A001 fb=P001 label=[y/1]
+P001 pot in=A002 k=k
+A003 hg in=A001 fb=P004
+P004 pot in=A003 k=k
+P005 pot in=A003 k=0.5
+"""
+
+HYSTERESIS = """\
+[parameters]
+h = 0.1
+c = 0.5
+[elements]
+P001 pot in=+1 k=c
+P002 pot in=+1 k=0.3
+A001 int in=P001 ic=P001
+C01 cmp a=A001 b=P002 hyst=h
+S01 switch in=+1 ctl=C01
+A002 sum in=S01 label=[s/1]
+A003 sum in=A001 label=[x/1]
+"""
+
+
+@pytest.mark.parametrize("text,name,values", [
+    # a feedback pot at 0: the summer's and the high-gain amplifier's, refused as the
+    # single run refuses them (the hg changes its form: compiled in full)
+    (FEEDBACK, "k", [0.5, 0.0, 0.25, -0.1, 1.0, 0.0, 2.0]),
+    (FEEDBACK, "P001", [0.5, 0.0, 0.8]),
+    (FEEDBACK, "P004", [0.5, 0.0, 0.8]),
+    # a pot outside 0..1 in an integrator's input: refused with the single run's words
+    (FEEDBACK, "g", [0.25, 1.5, 0.0, -1.0, 0.75]),
+    # the hysteresis of a comparator (its surface's offsets) and an IC that turns the
+    # comparator, and so the switch, at IC
+    (HYSTERESIS, "h", [0.1, 0.0, 0.6, -0.2, 2.0]),
+    (HYSTERESIS, "c", [0.5, 0.0, -0.5, 0.9, -0.9, 1.1]),
+    # a machine setting: every variant compiled in full
+    (HYSTERESIS, "clip", [0.0, 0.5, 1.1]),
+    (FEEDBACK, "hysteresis", [0.0, 0.3]),
+])
+def test_variants_whose_structure_or_ic_differs(text, name, values, write_patch):
+    patch = eai680.load(write_patch(text))
+    compile_one = api.variant_compiler(patch, None, None, None)
+    for v in values:
+        items = [(name, repr(v))]
+        assert _through(compile_one, items) == single(patch, None, items), items
+
+
+def test_an_ic_that_a_varied_value_reaches_is_settled_again(write_patch):
+    """c sets A001's IC, which C01 compares with 0.3: the bits latched at IC differ."""
+    patch = eai680.load(write_patch(HYSTERESIS))
+    compile_one = api.variant_compiler(patch, None, None, None)
+    models = [compile_one([("c", repr(c))]) for c in (0.5, 0.1, 0.25)]
+    assert [m.x0.tolist() for m in models] == [[-0.5], [-0.1], [-0.25]]
+    bits = [Circuit(m).consistent_bits(m.x0).tolist() for m in models]
+    assert bits[0] != bits[1]
+    v = _template(compile_one)
+    assert v.full == 1 and not v.template.ic_kept
+
+
+def test_a_variant_whose_values_do_not_evaluate_is_compiled_in_full(write_patch):
+    """1/c at c = 0 is the resolver's error, reported as the single run reports it."""
+    patch = eai680.load(write_patch(HYSTERESIS.replace("h = 0.1", "h = 0.1/c")))
+    compile_one = api.variant_compiler(patch, None, None, None)
+    for c in (0.5, 0.0, 0.25):
+        items = [("c", repr(c))]
+        assert _through(compile_one, items) == single(patch, None, items)
+    assert _template(compile_one).full == 2
