@@ -183,7 +183,8 @@ def sweep(patch, case: str | None = None, vary=(), set=None, until: float | None
 
     ``vary``: {name: "START:STOP:N" | "v1,v2,..." | numbers}, "NAME=SPEC" strings or
     (name, SPEC) pairs, any name ``set`` takes; ``case``, ``set`` and ``until`` as for
-    compile_patch, common to every variant (each variant is compiled by compile_patch).
+    compile_patch, common to every variant (each variant compiled to the model
+    compile_patch gives it: variant_compiler).
     The result has one row per variant: ``values``, ``status``, ``message(v)``,
     ``peak_mu``, ``overloaded``, ``final(label)``, ``peak(label)``, and ``runs`` (with
     ``traces``, each variant's samples). ``progress(fraction, done, total, seconds)`` is
