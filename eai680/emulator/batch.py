@@ -123,6 +123,55 @@ class Union:
         # (a row's repeated entries summed in their order, as np.add.at would)
         self.coef[:, v] = np.bincount(slots, rows.coef, len(self.keys))
 
+    def put_groups(self, vs, groups):
+        """The variants vs[i] take their rows, as ``put(vs[i], ...)`` for i = 0, 1, ... in
+        turn gives them (the same coefficients, the same layouts), the variants of one
+        pattern at once: ``groups`` [(positions in vs, ascending; row; source;
+        coefficients (entries, positions))]. A put re-lays the entries where its pattern
+        has a key the layout lacks, and which keys it drops depends on the rows put
+        before it: so the positions are put in segments, each ending where such a put
+        falls."""
+        vs = np.asarray(vs)
+        start = 0
+        while True:
+            cut, head = len(vs), None
+            for pos, row, src, _ in groups:
+                k = np.searchsorted(pos, start)
+                if k < len(pos) and pos[k] < cut and self._slots_of(row, src) is None:
+                    cut, head = int(pos[k]), (row, src)
+            for pos, row, src, coef in groups:
+                a, b = np.searchsorted(pos, (start, cut))
+                if a < b:
+                    self._put_columns(vs[pos[a:b]], self._slots_of(row, src), coef[:, a:b])
+            if head is None:
+                return
+            keys = list(zip(head[0].tolist(), head[1].tolist()))
+            new = [k for k in dict.fromkeys(keys) if k not in self.slot]
+            self.coef[:, vs[cut]] = 0.0
+            self._layout(self.keys + new, np.concatenate(
+                (self.coef, np.zeros((len(new), self.n_var)))), set(keys))
+            start = cut
+
+    def _slots_of(self, row, src):
+        """(slots, whether they are distinct) of a pattern's entries in this layout, or
+        None where the layout lacks one of its keys."""
+        pattern = row.tobytes() + src.tobytes()
+        got = self._slots.get(pattern)
+        if got is None:
+            keys = list(zip(row.tolist(), src.tolist()))
+            if any(k not in self.slot for k in keys):
+                return None
+            slots = np.array([self.slot[k] for k in keys], dtype=int)
+            got = self._slots[pattern] = slots
+        return got
+
+    def _put_columns(self, cols, slots, coef):
+        """Columns cols take the entries coef (entries, cols) at slots, each column as
+        put's bincount sums them (0.0 first, a slot's entries in their order)."""
+        M = np.zeros((len(self.keys), len(cols)))
+        np.add.at(M, slots, coef)
+        self.coef[:, cols] = M
+
     def apply(self, vals, coef, work=None, held=False):
         """The rows at ``vals`` (sources, b) with ``coef`` (entries, b): (n_rows, b), in
         row order (``held``: in the held order, row ``perm[j]`` at j). With ``work``
@@ -265,6 +314,67 @@ class BatchCircuit:
         condensed once for all the variants that latch it (circuit.Stack.latch): {variant:
         its maps}, for ``set_bits`` to copy into the batch."""
         return dict(self.stack.latch(vs, bits))
+
+    def latch(self, vs, bits):
+        """Latch the regime bits[i] in variant vs[i], each regime condensed once for all
+        the variants that latch it (circuit.Stack.latch_groups) and copied into their
+        columns at once: what ``set_bits(vs[i], None, maps)`` for each i in turn gives."""
+        self._adopt(vs, [(cols, reg, None) for cols, reg in self.stack.latch_groups(vs, bits)])
+
+    def settle(self, vs, bits):
+        """Latch bits[i] in variant vs[i] by its own Circuit.set_bits (its regime kept
+        there, primed or its own) and copy them into the batch, the variants whose
+        regimes were primed from one Stacked at once: as ``set_bits(vs[i], bits[i])``
+        for each i in turn."""
+        by, groups = {}, []
+        for v, b in zip(vs, bits):
+            c = self.circs[v]
+            c.set_bits(b)
+            if c.reg.column is None:
+                groups.append(([v], None, None))
+                continue
+            st, j = c.reg.column
+            if id(st) not in by:
+                by[id(st)] = ([], st, [])
+                groups.append(by[id(st)])
+            by[id(st)][0].append(v)
+            by[id(st)][2].append(j)
+        self._adopt(vs, groups)
+
+    def _adopt(self, vs, groups):
+        """Copy the latched regimes of the variants vs (in the order their puts are
+        made) into the batch: ``groups`` [(variants, their Stacked or None, their columns
+        in it (None: one each, in order))]; None for a variant whose circuit holds its
+        own regime (``reg``)."""
+        vs = np.asarray(vs, dtype=int)
+        where = {int(v): i for i, v in enumerate(vs.tolist())}
+        per_map = [[] for _ in self.maps]
+        for cols, reg, take in groups:
+            pos = np.array([where[int(v)] for v in cols], dtype=int)
+            if reg is None:
+                maps = [(r.n_rows, (r.row, r.src, r.coef[:, None]))
+                        for r in self.circs[cols[0]].reg.batch_rows()]
+            else:
+                maps = reg.maps()
+                if take is not None:
+                    maps = [(n, (row, src, coef[:, take])) for n, (row, src, coef) in maps]
+            if [n for n, _ in maps[:-3]] != self.port_counts:
+                raise RuntimeError("a regime whose groups read other ports than the batch's")
+            order = np.argsort(pos, kind="stable")
+            for m, (n, (row, src, coef)) in enumerate(maps):
+                per_map[m].append((pos[order], row, src, coef[:, order]))
+        self.version += 1
+        for u, groups_m in zip(self.maps, per_map):
+            u.put_groups(vs, groups_m)
+        if not all(u.packed for u in self.maps):
+            self._pack()
+        circs = [self.circs[v] for v in vs.tolist()]
+        for k, gb in enumerate(g for gs in self.groups for g in gs):
+            for a in gb.VARIANT:
+                getattr(gb, a)[vs] = [getattr(c.all_groups[k], a) for c in circs]
+        self.bits[vs] = [c.bits for c in circs]
+        self.opmask[vs] = [c.opmask for c in circs]
+        self.ic_active[vs] = [c.ic_active for c in circs]
 
     def set_bits(self, v, bits, rows=None):
         """Latch variant v's regime bits (its own Circuit condenses; the batch copies),

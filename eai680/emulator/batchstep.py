@@ -171,8 +171,7 @@ class BatchStepper:
         self.T = np.zeros(B)
         # (each variant's first regime, condensed once for all: its consistent_bits finds it)
         bc.stack.prime(range(B), [c.clear_bits() for c in bc.circs])
-        for v, m in enumerate(models):
-            bc.set_bits(v, bc.circs[v].consistent_bits(self.x[v]))
+        bc.settle(np.arange(B), [c.consistent_bits(self.x[v]) for v, c in enumerate(bc.circs)])
         with np.errstate(all="ignore"):
             self.f0, y0, _, _ = bc.deriv(self.x, bc.part())
         self.y_prev, self.y_last = y0, y0.copy()
@@ -575,26 +574,24 @@ class BatchStepper:
             if not has.any():
                 return
             js = np.flatnonzero(has)
-            was_ic = {v: bc.resetting(v) for v in live[js]}
-            rows = bc.condense(live[js], bits[js] ^ flip[js])
-            for j in js:
-                v = live[j]
-                model = bc.models[v]
-                for k in np.flatnonzero(flip[j]):
-                    s = model.surfaces[k]
-                    self.events[v].append((float(self.T[v]), s.owner, s.name,
-                                           not bool(bits[j, k])))
-                was = was_ic[v]
-                bc.set_bits(v, None, rows[v])
-                now = bc.resetting(v)
-                for i in np.flatnonzero(was & ~now):
-                    # leaving IC: the integrator starts from the value its output held
-                    self.x[v, i] = ye[j, model.integrators[i].sig]
-                newly = now & ~was
-                if newly.any():
-                    yn = bc.deriv(self.x[v:v + 1], bc.part(np.array([v])))[1][0]
-                    for i in np.flatnonzero(newly):
-                        self.x[v, i] = model.integrators[i].ic_output(yn)
+            vs = live[js]
+            was = bc.ic_active[vs].copy()       # (the integrators in IC: Circuit.resetting)
+            bc.latch(vs, bits[js] ^ flip[js])
+            now = bc.ic_active[vs]
+            for j, k in zip(*np.nonzero(flip[js])):
+                v = vs[j]
+                s = bc.models[v].surfaces[k]
+                self.events[v].append((float(self.T[v]), s.owner, s.name,
+                                       not bool(bits[js[j], k])))
+            for j, i in zip(*np.nonzero(was & ~now)):
+                # leaving IC: the integrator starts from the value its output held
+                self.x[vs[j], i] = ye[js[j], bc.models[vs[j]].integrators[i].sig]
+            newly = now & ~was
+            n = np.flatnonzero(newly.any(axis=1))
+            if len(n):
+                yn = bc.deriv(self.x[vs[n]], bc.part(vs[n]))[1]
+                for r, i in zip(*np.nonzero(newly[n])):
+                    self.x[vs[n[r]], i] = bc.models[vs[n[r]]].integrators[i].ic_output(yn[r])
             live, flip = live[has], flip[has]
         for v, row in zip(live, flip):
             self._fail(v, float(self.T[v]), bc.models[v].surfaces[int(np.argmax(row))].owner,

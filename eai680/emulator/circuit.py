@@ -256,6 +256,7 @@ class Regime:
         self.bits = bits
         self.compiled = None   # its program for the compiled fast path (compiled.py)
         self._lin = None
+        self.column = None     # (the Stacked and circ's column its numbers were taken from)
         if column is None:
             self.opmask, self.ic_active = circ.modes(bits)
             port_rows, f_rows, d_rows = self._condense(circ, bits, float)
@@ -263,6 +264,7 @@ class Regime:
             self.f_entries, self.d_entries = _entries(f_rows), _entries(d_rows)
         else:
             st, j = column
+            self.column = column
             self.opmask, self.ic_active = st.opmask, st.ic_active
             self.n_base, self.F_rows, self.x_at, self.nl_at, self.nl_sig = (
                 st.n_base, st.F_rows, st.x_at, st.nl_at, st.nl_sig)
@@ -393,12 +395,16 @@ class Stacked(Regime):
         self.d_entries = _entries(d_rows, n)
         self.dop_entries = self._operating(self.d_entries)
 
+    def maps(self):
+        """Its maps in the order of Regime.batch_rows: [(rows, (row, source, coefficients
+        (entries, circuits)))]."""
+        n_int = len(self.opmask)
+        return [(n, e) for n, e in self.port_entries] + [
+            (self.F_rows, self.f_entries), (n_int, self.d_entries), (n_int, self.dop_entries)]
+
     def rows(self, j):
         """The j-th circuit's maps as Rows (Regime.batch_rows)."""
-        n_int = len(self.opmask)
-        maps = [(n, e) for n, e in self.port_entries] + [
-            (self.F_rows, self.f_entries), (n_int, self.d_entries), (n_int, self.dop_entries)]
-        return [Rows(n, (row, src, coef[:, j])) for n, (row, src, coef) in maps]
+        return [Rows(n, (row, src, coef[:, j])) for n, (row, src, coef) in self.maps()]
 
 
 def _same(x):
@@ -423,6 +429,12 @@ def _stack(rows):
         raise Mismatch
     C = np.array(coefs, dtype=float).reshape(n, len(srcs)).T
     return list(zip(srcs, C))
+
+
+def _stack_sources(row, n):
+    """A stacked row [(source, coefficients over n circuits)] as (sources, coefficients
+    (sources, n)), for the columns of a walk's circuits to be taken from."""
+    return [s for s, _ in row], np.array([c for _, c in row], dtype=float).reshape(len(row), n)
 
 
 class _Reads:
@@ -492,6 +504,7 @@ class _StackedGroup:
         self.walk, self.all, g = walk, gs, gs[0]
         self.els, self.idx = g.els, g.idx
         self.law = at      # (its place (level, index): each circuit's own group's law)
+        self._ports = None
 
     def _gs(self):
         return [self.all[i] for i in self.walk.cols]
@@ -507,9 +520,24 @@ class _StackedGroup:
         return {s: _stack([f[s] for f in fixed]) for s in fixed[0]}
 
     def ports(self):
-        each = [g.ports() for g in self._gs()]
-        return [[_stack([p[k][i] for p in each]) for i in range(len(port))]
-                for k, port in enumerate(each[0])]
+        """The ports' rows stacked over every circuit once (a group's ports are fixed when
+        it is made: Group.__init__ reads them once for ``inputs``), the walk's circuits'
+        columns taken at each walk; circuits whose ports read other sources are stacked
+        for the walk's circuits alone, as they are asked."""
+        if self._ports is None:
+            each = [g.ports() for g in self.all]
+            try:
+                self._ports = [[_stack_sources(_stack([p[k][i] for p in each]), len(each))
+                                for i in range(len(port))]
+                    for k, port in enumerate(each[0])]
+            except Mismatch:
+                self._ports = False
+        if self._ports is False:
+            each = [g.ports() for g in self._gs()]
+            return [[_stack([p[k][i] for p in each]) for i in range(len(port))]
+                    for k, port in enumerate(each[0])]
+        cols = self.walk.cols
+        return [[list(zip(srcs, C[:, cols])) for srcs, C in port] for port in self._ports]
 
     def held(self, bits):
         held = [g.held(bits) for g in self._gs()]
@@ -552,6 +580,17 @@ class Stack:
         Regime.batch_rows); a latched circuit keeps no condensed regime of its own (``reg``
         None until its next set_bits), except where the circuits' rows differ
         (``Mismatch``) and each condenses on its own."""
+        for cols, reg in self.latch_groups(js, bits):
+            if reg is None:
+                yield cols[0], self.circs[cols[0]].reg.batch_rows()
+                continue
+            for i, j in enumerate(cols):
+                yield j, reg.rows(i)
+
+    def latch_groups(self, js, bits):
+        """``latch`` by regime: yields (circuits, their Stacked: its maps' coefficients a
+        column per circuit, in their order), or ([j], None) for a circuit j that
+        condensed on its own (its ``reg``: Mismatch)."""
         by = {}
         for j, b in zip(js, bits):
             c = self.circs[j]
@@ -566,10 +605,9 @@ class Stack:
                 for j in cols:
                     c = self.circs[j]
                     c.set_bits(c.bits)
-                    yield j, c.reg.batch_rows()
+                    yield [j], None
                 continue
-            for i, j in enumerate(cols):
-                yield j, reg.rows(i)
+            yield cols, reg
 
 
     def prime(self, js, bits):
