@@ -418,23 +418,23 @@ class Mismatch(Exception):
 def _stack(rows):
     """One row [(source, coefficients over the circuits)] from the same row of several
     circuits, which must read the same sources in the same order (else Mismatch)."""
-    n, first = len(rows), rows[0]
-    srcs = tuple(s for s, _ in first)
-    flat = list(chain.from_iterable(rows))
-    if not flat:
-        return []
-    sources, coefs = zip(*flat)
-    # (every row as long as the first and the sources the first's, repeated: the same)
-    if any(len(r) != len(first) for r in rows) or sources != srcs * n:
-        raise Mismatch
-    C = np.array(coefs, dtype=float).reshape(n, len(srcs)).T
+    srcs, C = _stacked(rows)
     return list(zip(srcs, C))
 
 
-def _stack_sources(row, n):
-    """A stacked row [(source, coefficients over n circuits)] as (sources, coefficients
-    (sources, n)), for the columns of a walk's circuits to be taken from."""
-    return [s for s, _ in row], np.array([c for _, c in row], dtype=float).reshape(len(row), n)
+def _stacked(rows):
+    """``_stack`` as (sources, coefficients (sources, circuits))."""
+    n, first = len(rows), rows[0]
+    srcs = tuple(s for s, _ in first)
+    if len(set(map(len, rows))) > 1:
+        raise Mismatch
+    if not srcs:
+        return [], np.zeros((0, n))
+    sources, coefs = zip(*chain.from_iterable(rows))
+    # (every row as long as the first and the sources the first's, repeated: the same)
+    if sources != srcs * n:
+        raise Mismatch
+    return list(srcs), np.array(coefs, dtype=float).reshape(n, len(srcs)).T
 
 
 class _Reads:
@@ -480,18 +480,18 @@ class _StackedElement:
             if bits is None:
                 rows, reads = [el.d_row() for el in self.els], []
             else:
-                seen = [_Reads(bits) for _ in self.els]
-                rows = [el.row(r) for el, r in zip(self.els, seen)]
-                reads = seen[0].seen
-                if [r.seen for r in seen].count(reads) != len(seen):
-                    raise Mismatch
-            row = _stack(rows)
+                seen = _Reads(bits)
+                rows, reads = [self.els[0].row(seen)], seen.seen
+                for el in self.els[1:]:
+                    seen.seen = []
+                    rows.append(el.row(seen))
+                    if seen.seen != reads:
+                        raise Mismatch
+            srcs, C = _stacked(rows)
         except Mismatch:
             els = [self.els[i] for i in cols]
             return _stack([el.row(bits) for el in els] if bits is not None
                           else [el.d_row() for el in els])
-        srcs = [s for s, _ in row]
-        C = np.array([c for _, c in row]).reshape(len(srcs), len(self.els))
         self.kept[name].append((reads, srcs, C))
         return list(zip(srcs, C[:, cols]))
 
@@ -527,8 +527,7 @@ class _StackedGroup:
         if self._ports is None:
             each = [g.ports() for g in self.all]
             try:
-                self._ports = [[_stack_sources(_stack([p[k][i] for p in each]), len(each))
-                                for i in range(len(port))]
+                self._ports = [[_stacked([p[k][i] for p in each]) for i in range(len(port))]
                     for k, port in enumerate(each[0])]
             except Mismatch:
                 self._ports = False
