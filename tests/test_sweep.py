@@ -480,3 +480,73 @@ def test_sweep_leaves_the_garbage_collector_as_it_was(patches_dir):
         assert not gc.isenabled()
     finally:
         gc.enable()
+
+
+def _layout(u):
+    return (list(u.keys), u.perm.tolist(), [(sl.start, sl.stop, n) for sl, n in u.layers])
+
+
+def test_a_regimes_variants_put_at_once_are_put_one_after_another():
+    """Union.put_groups, which puts the variants of one pattern at once, gives the
+    coefficients and the layouts (which keys are kept, in what order) that put() for each
+    variant in turn gives: also where patterns bring new keys part way through, and a
+    re-layout drops the keys that the variants put before it no longer use (so a put of
+    every variant first and one re-layout after would not do)."""
+    from eai680.emulator.batch import Union
+    from eai680.emulator.circuit import Rows
+    rng = np.random.default_rng(11)
+    n_rows, B = 5, 9
+    for trial in range(40):
+        pats = []
+        for _ in range(4):
+            entries = sorted({(int(r), int(s)) for r, s in rng.integers(0, n_rows, (6, 2))})
+            entries += entries[:1] if trial % 3 == 0 else []       # a repeated entry
+            pats.append((np.array([r for r, _ in entries]), np.array([s for _, s in entries])))
+        seq, grp = Union(n_rows, B), Union(n_rows, B)
+        for u in (seq, grp):                                    # a layout to start from
+            for v in range(B):
+                row, src = pats[v % 2]
+                u.put(v, Rows(n_rows, (row, src, rng.normal(size=len(row)) * 0 + v + 1.0)))
+        vs = rng.permutation(B)[:int(rng.integers(1, B + 1))]
+        which = rng.integers(0, len(pats), len(vs))
+        coef = [rng.normal(size=(len(pats[w][0]), len(vs))) for w in range(len(pats))]
+        coef[0][0] = -0.0                                       # (0.0 + -0.0 is 0.0)
+        for i, v in enumerate(vs):
+            row, src = pats[which[i]]
+            seq.put(v, Rows(n_rows, (row, src, coef[which[i]][:, i])))
+        groups = []
+        for w in range(len(pats)):
+            pos = np.flatnonzero(which == w)
+            if len(pos):
+                groups.append((pos, *pats[w], coef[w][:, pos]))
+        grp.put_groups(vs, groups)
+        assert _layout(grp) == _layout(seq)
+        assert grp.coef.tobytes() == seq.coef.tobytes()
+
+
+def test_latching_many_variants_at_once_is_latching_each(patches_dir):
+    """BatchCircuit.latch (each regime condensed once and copied into all its
+    variants' columns at once) leaves the batch as set_bits with the maps of
+    Stack.latch, variant after variant, does: coefficients, layouts, bits, modes,
+    the groups' arrays, bit for bit."""
+    from eai680.emulator.batch import build
+    patch = eai680.load(str(patches_dir / "copying_system.patch"))
+    models = [eai680.compile_patch(patch, case="appendix-c", set={"omega": om, "G_a": ga})
+              for om in (10, 150, 300) for ga in (0.05, 0.2)]
+    (_, one), = build(models)
+    (_, many), = build(models)
+    rng = np.random.default_rng(7)
+    for trial in range(6):
+        vs = rng.permutation(len(models))[:int(rng.integers(1, len(models) + 1))]
+        bits = rng.integers(0, 2, (len(vs), one.n_surf)).astype(bool)
+        bits[::2] = bits[0]                                     # shared regimes
+        rows = one.condense(vs, bits)
+        for v in vs:
+            one.set_bits(v, None, rows[v])
+        many.latch(vs, bits)
+        for a, b in zip(one.maps + [one.S], many.maps + [many.S]):
+            assert _layout(a) == _layout(b)
+        assert one.coef_block.tobytes() == many.coef_block.tobytes()
+        assert one.flag_block.tobytes() == many.flag_block.tobytes()
+        assert one.float_block.tobytes() == many.float_block.tobytes()
+        assert one.group_block.tobytes() == many.group_block.tobytes()

@@ -120,3 +120,39 @@ def test_eai680_jit_0_sweeps_on_the_numpy_batch(monkeypatch, patches_dir):
     monkeypatch.setattr(batchjit, "fast", lambda sp: made.append(1))
     sw = eai680.sweep(str(patches_dir / "bouncing_ball.patch"), vary={"h": [0.5, 0.9]})
     assert list(sw.status) == ["ok", "ok"] and not made
+
+
+@needs_numba
+def test_the_kernels_numbers_gathered_at_once_are_each_variants(patches_dir, write_patch):
+    """BatchFast._refresh reads every variant's law parameters and domain rows from the
+    batch's stacked groups and ports at once; they are, bit for bit, those read from
+    each variant's own groups (``_refresh_each``), for the whole batch and a subset, with
+    a square root's domain checked in some variants only (sqrt_negative)."""
+    from eai680.emulator.batch import build
+    from eai680.emulator.batchstep import BatchStepper
+    batchjit.load()
+    copying = eai680.load(str(patches_dir / "copying_system.patch"))
+    # (a function generator: the numbers of the segment a variant's bits latch are law
+    # parameters, which differ between variants of other bits)
+    sqrt = eai680.load(write_patch(SQRT_RAMP + "F01  fn in=A001 points=0:0, 0.3:0.3, 0.6:0, "
+                                   "1:0.4\n"))
+    rng = np.random.default_rng(2)
+    for models in ([eai680.compile_patch(copying, case="appendix-c", set={"omega": om, "G_a": ga})
+                    for om in (10, 150, 300) for ga in (0.05, 0.2)],
+                   [eai680.compile_patch(sqrt, set={"c": c, "sqrt_negative": s})
+                    for c in (0.3, 0.5, 0.9) for s in (0, 1)]):
+        (_, bc), = build(models)
+        f = batchjit.BatchFast(BatchStepper(bc))
+        bc.latch(np.arange(bc.n_var), rng.integers(0, 2, (bc.n_var, bc.n_surf)).astype(bool))
+        assert f.PAR.any() and (not f.dom_rows or f.MC.any())
+        for vs in (range(bc.n_var), [3, 0]):
+            f._refresh_each(range(bc.n_var))
+            want = [a.copy() for a in (f.PAR, f.MC, f.dom)]
+            for a in (f.PAR, f.MC, f.dom):
+                a[:, ...] = np.nan
+            f._refresh_each(range(bc.n_var))
+            f._refresh(vs)
+            for a, b in zip(want, (f.PAR, f.MC, f.dom)):
+                assert a.tobytes() == b.tobytes()
+    assert len(set(map(tuple, f.PAR.T.tolist()))) > 1     # (they differ between variants)
+    assert f.dom_rows and set(f.dom[3, 0].tolist()) == {0.0, 1.0}   # (the sqrt batch)

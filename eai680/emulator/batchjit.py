@@ -540,7 +540,51 @@ class BatchFast:
 
     def _refresh(self, vs):
         """The laws' parameters and the domain rows of the variants vs (made anew: a
-        kind's latched arrays are among its parameters)."""
+        kind's latched arrays are among its parameters): from the batch's stacked groups
+        and ports for all of them at once, each variant on its own where those do not
+        hold its numbers as one array (``_refresh_each``)."""
+        vs = np.asarray(vs, dtype=int)
+        if not len(vs):
+            return
+        bc = self.bc
+        try:
+            for n, _, _, _, _, q0, _, npp, nq, L, k, _ in self.calls:
+                cols = compiled._tape(_Columns(bc.groups[L][k], vs, n), n * len(vs), npp)[1]
+                if cols:
+                    self.PAR[q0:q0 + n * nq][:, vs] = np.concatenate(cols).reshape(
+                        n * nq, len(vs))
+            if self.dom_rows:
+                self._domains(vs)
+        except _Unstacked:
+            self._refresh_each(vs)
+
+    def _domains(self, vs):
+        """The domain rows of the variants vs, as ``_domain`` gives each (MC, dom)."""
+        bc, c0 = self.bc, self.bc.circs[0]
+        at = {id(g): (L, k) for L, (_, _, gs) in enumerate(c0.groups) for k, g in enumerate(gs)}
+        e_at = 0
+        for r, (gi, e) in enumerate(self.dom_rows):
+            L, k = at[id(c0.domain_groups[gi])]
+            g = bc.groups[L][k]
+            port, sc, sg, off = g.DOMAIN
+            ports = bc.stack.group_ports(L, k)
+            if ports is None:
+                raise _Unstacked
+            srcs, C = ports[port][e]
+            if [(r, s_) for s_ in srcs] != [(r_, s_) for r_, s_, _ in
+                                             self.M_entries[e_at:e_at + len(srcs)]]:
+                raise _Unsupported("a variant's domain rows read other signals")
+            self.MC[e_at:e_at + len(srcs)][:, vs] = C[:, vs]
+            e_at += len(srcs)
+            n = len(g.els)
+            cols = _Columns(g, vs, n)
+            checked = ~(g.DOMAIN_IS_SQRT & ~self.check_sqrt[vs])
+            self.dom[:, r, vs] = np.vstack(np.broadcast_arrays(
+                cols.number(sc).reshape(n, len(vs))[e], float(sg),
+                cols.number(off).reshape(n, len(vs))[e], checked.astype(float)))
+
+    def _refresh_each(self, vs):
+        """``_refresh``, each variant from its own circuit's groups."""
         for v in vs:
             gs = self.bc.circs[v].groups
             for n, _, _, _, _, q0, _, npp, nq, L, k, _ in self.calls:
@@ -630,6 +674,40 @@ def fast(sp):
         return BatchFast(sp)
     except _Unsupported:
         return None
+
+
+class _Columns:
+    """A batch's stacked group as compiled._tape reads a group, for the variants vs:
+    each number (one value per element, or a constant) for all of them at once,
+    element-major ((elements, variants) flattened), so that one parameter column of
+    the TAPE holds each variant's values at its place (as ``_tape`` of each variant's
+    own group gives them)."""
+
+    def __init__(self, g, vs, n):
+        self.g, self.vs, self.n = g, vs, n
+        self.TAPE = g.TAPE
+
+    def __getattr__(self, name):
+        return getattr(self.g, name)
+
+    def number(self, o):
+        v = np.asarray(self.g.number(o), dtype=float)
+        if isinstance(o, str) and o in self.g.VARIANT:
+            v = v[self.vs]
+            if v.shape != (len(self.vs), self.n):
+                raise _Unstacked
+            v = v.T
+        elif v.ndim == 1:
+            if v.shape != (self.n,):
+                raise _Unstacked
+            v = v[:, None]
+        elif v.ndim:
+            raise _Unstacked
+        return np.broadcast_to(v, (self.n, len(self.vs))).ravel()
+
+
+class _Unstacked(Exception):
+    """A group whose numbers the batch does not hold one value per element and variant."""
 
 
 class _Unsupported(Exception):

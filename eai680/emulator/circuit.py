@@ -520,23 +520,30 @@ class _StackedGroup:
         return {s: _stack([f[s] for f in fixed]) for s in fixed[0]}
 
     def ports(self):
-        """The ports' rows stacked over every circuit once (a group's ports are fixed when
-        it is made: Group.__init__ reads them once for ``inputs``), the walk's circuits'
-        columns taken at each walk; circuits whose ports read other sources are stacked
-        for the walk's circuits alone, as they are asked."""
-        if self._ports is None:
-            each = [g.ports() for g in self.all]
-            try:
-                self._ports = [[_stacked([p[k][i] for p in each]) for i in range(len(port))]
-                    for k, port in enumerate(each[0])]
-            except Mismatch:
-                self._ports = False
-        if self._ports is False:
+        """The ports' rows stacked over every circuit once (``stacked_ports``), the walk's
+        circuits' columns taken at each walk; circuits whose ports read other sources are
+        stacked for the walk's circuits alone, as they are asked."""
+        stacked = self.stacked_ports()
+        if stacked is None:
             each = [g.ports() for g in self._gs()]
             return [[_stack([p[k][i] for p in each]) for i in range(len(port))]
                     for k, port in enumerate(each[0])]
         cols = self.walk.cols
-        return [[list(zip(srcs, C[:, cols])) for srcs, C in port] for port in self._ports]
+        return [[list(zip(srcs, C[:, cols])) for srcs, C in port] for port in stacked]
+
+    def stacked_ports(self):
+        """Per port, per element (sources, coefficients (sources, circuits)) over every
+        circuit, made once (a group's ports are fixed when it is made: Group.__init__
+        reads them once for ``inputs``); None where the circuits' ports read other
+        sources."""
+        if self._ports is None:
+            each = [g.ports() for g in self.all]
+            try:
+                self._ports = [[_stacked([p[k][i] for p in each]) for i in range(len(port))]
+                               for k, port in enumerate(each[0])]
+            except Mismatch:
+                self._ports = False
+        return self._ports or None
 
     def held(self, bits):
         held = [g.held(bits) for g in self._gs()]
@@ -608,6 +615,12 @@ class Stack:
                 continue
             yield cols, reg
 
+
+    def group_ports(self, L, k):
+        """The ports of the k-th group of level L stacked over every circuit: per port,
+        per element [(sources, coefficients (sources, circuits))]; None where the
+        circuits' ports read other sources."""
+        return self.groups[L][2][k].stacked_ports()
 
     def prime(self, js, bits):
         """Condense bits[i] for circuit js[i] ahead of its own set_bits and keep the
