@@ -20,6 +20,11 @@ the numpy batch takes that step itself, as it would have anyway (``BatchStepper.
 so each variant takes the steps it takes without this module, to rounding (the sums
 run in another order).
 
+The surface searches of the steps handed back run compiled too (``_bracket``,
+batchstep._bracket's regula falsi with its early dip question handed to the stepper),
+each (variant, surface) search a work column evaluated by the same ``_point``: measured
+on the 1000-variant copying sweep, 0.06 s against 0.21 s for the numpy searches.
+
 Every variant runs on its own clock, as in the numpy batch: one iteration of ``_steps``
 attempts one step of every variant still in it; a variant leaves at its first step to
 hand back (or at its end), and the call returns when none is left or after
@@ -31,6 +36,7 @@ import numpy as np
 
 from . import compiled, dopri, solver
 from .compiled import BUDGET, END, END_ROW, OPS, SURFACE, TOO_SMALL
+from .solver import DIP_XTOL, EVENT_XTOL
 
 # iterations of every variant's step per call: a call costs about 0.2 ms of Python
 # (measured: 6 ms over the 32 calls of the 1000-variant copying sweep), and 256
@@ -43,7 +49,8 @@ PAUSED = 1                # a variant still quiet when the call's iterations ran
 # the functions ``load`` compiles (those in _INLINE inlined where they are called)
 _RULES = ("_grown", "_shrunk", "_too_small", "_due_rows", "_weights")
 _grown = _shrunk = _too_small = _due_rows = _weights = None
-_COMPILED = ("_apply", "_base", "_point", "_check", "_weighted", "_steps")
+_COMPILED = ("_apply", "_base", "_point", "_check", "_weighted", "_steps", "_surfaces_at",
+             "_bracket")
 _INLINE = ("_apply",)
 _SOURCES = (__file__, *compiled._SOURCES)
 _loaded = False
@@ -429,6 +436,66 @@ def _steps(act, it_max, G, C, MC, PAR, dom, flt, flags, W, tabs, st, ist, why):
     return 0
 
 
+def _surfaces_at(G, C, MC, PAR, opw, PD, X0, Hh, KK, lo, hi, u, sidx, soff, W2, out):
+    """out[j] = surface sidx[j] of search j (its variant's numbers in column j) at the
+    fraction lo[j] + u[j] (hi[j] - lo[j]) of its step (the dense output of X0, Hh, KK):
+    batchstep's gval, each search in a column."""
+    Bv, U, R, E, f, SV, MV, X, wq = W2
+    nw, n_int = u.shape[0], X0.shape[0]
+    for j in range(nw):
+        _weights(PD, lo[j] + u[j] * (hi[j] - lo[j]), wq)
+        for i in range(n_int):
+            acc = 0.0
+            for q in range(7):
+                acc += KK[q, i, j] * wq[q]
+            X[i, j] = X0[i, j] + Hh[j] * acc
+    _point(G, C, MC, PAR, opw, nw, X, Bv, U, R, E, f, SV, MV)
+    for j in range(nw):
+        out[j] = SV[sidx[j], j] + soff[j]
+
+
+def _bracket(G, C, MC, PAR, opw, PD, X0, Hh, KK, lo, hi, sidx, soff, old, st, ended, asks,
+             flag, side, W2, it0, it_max, xtol, dip_xtol):
+    """batchstep._bracket's Illinois regula falsi over the searches (columns), from its
+    iteration it0, state st = (a, b, fa, fb, m, fm): returns (the iteration, 1) where
+    searches ``asks`` first narrow to dip_xtol (``flag``: those, for the stepper's
+    early question; call again from that iteration), else (the iteration, 0) when none
+    is live (or it_max)."""
+    a, b, fa, fb, m, fm = st[0], st[1], st[2], st[3], st[4], st[5]
+    nw = a.shape[0]
+    for it in range(it0, it_max):
+        n_ask = 0
+        for j in range(nw):
+            flag[j] = asks[j] and not ended[j] and b[j] - a[j] <= dip_xtol
+            n_ask += flag[j]
+        if n_ask:
+            return it, 1
+        n_live = 0
+        for j in range(nw):
+            mj = 0.5 * (a[j] + b[j])
+            if fa[j] != fb[j] and np.isfinite(fa[j]) and np.isfinite(fb[j]):
+                r = b[j] - fb[j] * (b[j] - a[j]) / (fb[j] - fa[j])
+                if a[j] < r and r < b[j]:
+                    mj = r
+            m[j] = mj
+            n_live += (b[j] - a[j]) > xtol and not ended[j]
+        if not n_live:
+            return it, 0
+        _surfaces_at(G, C, MC, PAR, opw, PD, X0, Hh, KK, lo, hi, m, sidx, soff, W2, fm)
+        for j in range(nw):
+            if not ((b[j] - a[j]) > xtol and not ended[j]):
+                continue
+            if (fm[j] < 0) if old[j] else (fm[j] > 0):
+                if side[j] == 1:
+                    fa[j] *= 0.5
+                b[j], fb[j], side[j] = m[j], fm[j], 1
+            else:
+                if side[j] == -1:
+                    fb[j] *= 0.5
+                a[j], fa[j], side[j] = m[j], fm[j], -1
+    return it_max, 0
+
+
 # ------------------------------------------------------------------ the glue
 def _csr(units):
     """One CSR (row pointers, sources, coefficient rows) of several maps, their rows one
@@ -617,9 +684,8 @@ class BatchFast:
         self.C = bc.coef_block
         self.W[WORK.index("Cw")] = np.zeros_like(self.C)      # (its work columns)
 
-    def advance(self, sp, r):
-        """Take the quiet steps of the variants r of the stepper sp, each until its first
-        step that is not quiet; returns the variants whose next step the batch takes."""
+    def _sync(self):
+        """The numbers the kernel reads brought up to the batch's (after its bits changed)."""
         bc = self.bc
         # a law's parameters are its group's numbers and latched state: the arrays the
         # kind declares in VARIANT, one row of the group block per variant (the others
@@ -631,6 +697,52 @@ class BatchFast:
             self.seen[:] = bc.group_block
         if self.C is not bc.coef_block:
             self._structure()
+
+    def bracket_surfaces(self, g, x, h, K, lo, hi, s, old, early, asks, iterations):
+        """batchstep._bracket of the surfaces searches, compiled (``_bracket``): search j
+        of variant g[j] for where its surface s[j] leaves the side of its bit old[j]
+        between the fractions lo[j] and hi[j] of its step (x, h, K); ``early`` and
+        ``asks`` as for _bracket, at most ``iterations``. Returns (a, b) per search."""
+        self._sync()
+        bc, n = self.bc, len(g)
+        ns = bc.n_surf
+        C = np.ascontiguousarray(self.C[:, g])
+        MC, PAR = np.ascontiguousarray(self.MC[:, g]), np.ascontiguousarray(self.PAR[:, g])
+        opw = np.ascontiguousarray(bc.float_block[g, 2 * ns:].T)
+        X0 = np.ascontiguousarray(x.T)
+        KK = np.ascontiguousarray(K.transpose(0, 2, 1))
+        flt = bc.float_block
+        soff = np.where(old, flt[g, ns + s], flt[g, s])
+        n_ext = bc.n_sig + bc.n_nl + bc.n_int
+        W2 = tuple(np.zeros((rows, n)) for rows in (
+            bc.n_base, self.n_u, self.n_regs, n_ext, bc.n_int, max(ns, 1),
+            self.dom.shape[1], bc.n_int)) + (np.zeros(7),)
+        args = (self.G, C, MC, PAR, opw, self.tabs[3], X0, np.ascontiguousarray(h, dtype=float),
+                KK, np.ascontiguousarray(lo, dtype=float), np.ascontiguousarray(hi, dtype=float))
+        sidx = np.ascontiguousarray(s, dtype=np.int64)
+        st = np.zeros((6, n))
+        st[1] = 1.0
+        _surfaces_at(*args, st[0], sidx, soff, W2, st[2])
+        _surfaces_at(*args, st[1], sidx, soff, W2, st[3])
+        ended, flag = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+        asks = np.zeros(n, dtype=bool) if early is None else np.array(asks, dtype=bool)
+        side = np.zeros(n, dtype=np.int64)
+        old = np.ascontiguousarray(old, dtype=bool)
+        it = 0
+        while True:
+            it, code = _bracket(*args, sidx, soff, old, st, ended, asks, flag, side, W2, it,
+                                iterations, EVENT_XTOL, DIP_XTOL)
+            if not code:
+                return st[0].copy(), st[1].copy()
+            k = np.flatnonzero(flag)
+            ended |= early(k, st[0][k], st[1][k])
+            asks[k] = False
+
+    def advance(self, sp, r):
+        """Take the quiet steps of the variants r of the stepper sp, each until its first
+        step that is not quiet; returns the variants whose next step the batch takes."""
+        bc = self.bc
+        self._sync()
         L = sp.lamps
         for owner, name in ((sp, "x"), (sp, "f0"), (sp, "y_prev"), (sp, "y_last"),
                             (sp, "peaks"), (L, "peak"), (L, "over")):

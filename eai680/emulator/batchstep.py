@@ -30,8 +30,9 @@ A variant that faults (a square-root input below zero, a step-size underflow, a
 non-finite output) or halts at an overload stops there and is reported; the others go on.
 
 With numba, the quiet steps are taken by a compiled loop (batchjit.py) and this
-stepper takes only the steps it hands back (``run``); which path runs is the single
-run's rule (compiled.wanted, EAI680_JIT).
+stepper takes only the steps it hands back (``run``); the surface crossings of those
+steps are searched by the same regula falsi compiled (BatchFast.bracket_surfaces);
+which path runs is the single run's rule (compiled.wanted, EAI680_JIT).
 """
 from __future__ import annotations
 
@@ -193,6 +194,7 @@ class BatchStepper:
         self.dips = np.zeros(B, dtype=int)
         self.nfev = np.ones(B, dtype=int)
         self._cached = None
+        self.fast = None                          # the compiled path (``run``), if taken
         self.waiting = np.zeros(B, dtype=bool)    # an accepted step waits for its search
         self.alone = np.zeros(B, dtype=bool)      # sliding: run by the single stepper
         self.flip_times = [{} for _ in range(B)]  # per variant, as a single run's (zeno)
@@ -508,7 +510,11 @@ class BatchStepper:
             out[r] = np.where(dip[r], theta(k, ua), out[r])
             return dip[p]
 
-        ub = _bracket(gval, old, len(p), early, first)[1]
+        if self.fast is not None:     # (the compiled path: the same search, compiled)
+            ub = self.fast.bracket_surfaces(g[p], x[p], h[p], K[:, p], lo[p], hi[p], s, old,
+                                            early, first, LOCATE_ITERATIONS)[1]
+        else:
+            ub = _bracket(gval, old, len(p), early, first)[1]
         th = np.where(dip[p], np.nan, theta(slice(None), ub))
         np.fmin.at(out, p, th)
         return out, dip
