@@ -23,7 +23,8 @@ run in another order).
 The surface searches of the steps handed back run compiled too (``_bracket``,
 batchstep._bracket's regula falsi with its early dip question handed to the stepper),
 each (variant, surface) search a work column evaluated by the same ``_point``: measured
-on the 1000-variant copying sweep, 0.06 s against 0.21 s for the numpy searches.
+on the 1000-variant copying sweep, about 0.06 s (0.09 s with the dip questions)
+against 0.21 s for the numpy searches.
 
 Every variant runs on its own clock, as in the numpy batch: one iteration of ``_steps``
 attempts one step of every variant still in it; a variant leaves at its first step to
