@@ -310,3 +310,39 @@ def test_a_variant_whose_values_do_not_evaluate_is_compiled_in_full(write_patch)
         items = [("c", repr(c))]
         assert _through(compile_one, items) == single(patch, None, items)
     assert _template(compile_one).full == 2
+
+
+def _logic_of(model):
+    """(element id, field, the comparator object its logic input names)."""
+    return [(el.id, k, v.cmp) for el in model.elements.values()
+            for k, v in vars(el).items() if isinstance(v, LogicIn)]
+
+
+@pytest.mark.parametrize("name, values, shared, own", [
+    # c reaches P001 (and so the IC, settled again: A001 only reads it, x0 is the
+    # model's): C01 and S01 are clean, shared by every variant
+    ("c", [0.5, 0.1, 0.25], {"A001", "P002", "C01", "S01", "A002", "A003"}, {"P001"}),
+    # h reaches C01 (its surface's offsets): S01 is clean, but its ctl names C01, which
+    # is each variant's own, so S01 must be each variant's own too
+    ("h", [0.1, 0.3, 0.0], {"P001", "P002", "A001", "A002", "A003"}, {"C01", "S01"}),
+])
+def test_clean_elements_are_shared_and_left_as_they_were(write_patch, name, values, shared,
+                                                         own):
+    """A variant shares the template's object of every element no varied value reaches
+    (nothing writes to an element once compiled), and has its own copy of the others;
+    a logic input always names its own model's comparator; a sweep's run leaves every
+    model as its full compile."""
+    path = write_patch(HYSTERESIS)
+    patch = eai680.load(path)
+    compile_one = api.variant_compiler(patch, None, None, None)
+    models = [compile_one([(name, repr(v))]) for v in values]
+    first = models[0].elements
+    for m in models[1:]:
+        assert {e for e in m.elements if m.elements[e] is first[e]} == shared
+        assert not any(m.elements[e] is first[e] for e in own)
+    for m in models:
+        assert all(cmp is m.elements[cmp.id] for _, _, cmp in _logic_of(m))
+    sw = eai680.sweep(path, vary={name: values}, traces=True)
+    for v, (value, m) in enumerate(zip(values, sw.runs)):
+        assert model_text(m.model) == single(patch, None, [(name, repr(value))])[3:]
+        assert all(cmp is m.model.elements[cmp.id] for _, _, cmp in _logic_of(m.model))

@@ -170,6 +170,23 @@ class _Template:
                       final[eid] for eid in self.order}
         self.final = final
         self.fb_order = [eid for eid in self.order if eid in dirty or eid in self.fb_delta]
+        # a clean element untouched by its feedback is every variant's as the template
+        # has it: no variant asks it anything, and no stage after the compile writes to
+        # an element (a run's state lives in its circuit's groups, which copy what they
+        # read); so the template's own object serves every variant (the one exception:
+        # a logic input names a comparator, which must be the variant's own object)
+        shared = {eid for eid in self.order if eid not in dirty and eid not in self.fb_delta}
+        cut = True
+        while cut:
+            cut = False
+            for eid, k in logic:
+                lg = connected[eid][k]
+                if eid in shared and lg is not None and lg.cmp.id not in shared:
+                    shared.discard(eid)
+                    cut = True
+        self.make = [(eid, els[eid] if eid in shared else None, self.start[eid])
+                     for eid in self.order]
+        self.logic_own = [(eid, k) for eid, k in logic if eid not in shared]
         self.places = {eid: _place(els[eid]) for eid in self.dirty}
         self.surf_names = {eid: list(els[eid].surf) for eid in self.dirty}
         self.levels = [([el.id for el in lin], {g: [el.id for el in gels]
@@ -220,7 +237,7 @@ class _Template:
         c = _Compiler(base.patch, values, [])
         c.decls, c.sig, c.n_sig, c.used = base.decls, base.sig, base.n_sig, base.used
         c._consumers = base._consumers
-        c.els = els = {eid: self.start[eid].new() for eid in self.order}
+        c.els = els = {eid: el if el is not None else snap.new() for eid, el, snap in self.make}
         got = {}
 
         def ask(phase, eid, step):
@@ -253,7 +270,7 @@ class _Template:
                 el.surf[name] = at[name]
                 surfs[at[name]] = Surface(eid, name, row, o0, o1)
             el.level = model.elements[eid].level
-        for eid, k in self.logic:
+        for eid, k in self.logic_own:
             lg = getattr(els[eid], k)
             if lg is not None:
                 setattr(els[eid], k, LogicIn(els[lg.cmp.id], lg.negate))
