@@ -464,6 +464,9 @@ class _StackedElement:
     def __init__(self, walk, els):
         self.walk, self.els, self.sig = walk, els, els[0].sig
         self.kept = {"row": [], "d_row": []}
+        # one element object for every circuit (a sweep's variants share the elements no
+        # varied value reaches: variants.py): its row, asked once, is every circuit's
+        self.one = all(el is els[0] for el in els)
 
     def row(self, bits):
         return self._rows("row", bits)
@@ -477,6 +480,14 @@ class _StackedElement:
             if all(bits[k] == v for k, v in reads):
                 return list(zip(srcs, C[:, cols]))
         try:
+            if self.one:
+                seen = _Reads(bits) if bits is not None else None
+                rows = [self.els[0].row(seen) if bits is not None else self.els[0].d_row()]
+                reads = seen.seen if bits is not None else []
+                srcs, C = _stacked(rows)
+                C = np.repeat(C, len(self.els), axis=1)
+                self.kept[name].append((reads, srcs, C))
+                return list(zip(srcs, C[:, cols]))
             if bits is None:
                 rows, reads = [el.d_row() for el in self.els], []
             else:
