@@ -37,13 +37,23 @@ from ..blocks.kind import ONE
 from .circuit import Circuit, Regime, Rows, Stack
 
 
-def structure(model, circ):
-    """What variants must share to run in one batch: a hashable key."""
+def structure(model, circ, seen=None):
+    """What variants must share to run in one batch: a hashable key. ``seen``: a dict
+    kept over calls, {id: (array, its bytes)}, so that an array circuits share (those
+    Circuit.alike reuses) is read once (the array held there, so its id stays its own)."""
+    seen = {} if seen is None else seen
+
+    def data(v):
+        at = seen.get(id(v))
+        if at is None:
+            at = seen[id(v)] = (v, v.tobytes())
+        return at[1]
+
     groups = []
     for lin, _, gs in circ.groups:
         row = [tuple(el.id for el in lin)]
         for g in gs:
-            fixed = tuple((k, v.tobytes()) for k, v in sorted(vars(g).items())
+            fixed = tuple((k, data(v)) for k, v in sorted(vars(g).items())
                           if isinstance(v, np.ndarray) and k not in g.VARIANT)
             row.append((type(g).__name__, tuple(e.id for e in g.els), fixed))
         groups.append(tuple(row))
@@ -495,9 +505,12 @@ class BatchCircuit:
 
 def build(models):
     """[(variant indices, BatchCircuit)]: the models grouped by structure."""
-    circs = [Circuit(m) for m in models]
-    by_key = {}
+    # (a sweep's variants share most element objects: each circuit takes what it can of
+    # the first's)
+    circs = [Circuit(m) for m in models[:1]]
+    circs += [Circuit.alike(m, circs[0]) for m in models[1:]]
+    by_key, seen = {}, {}
     for v, (m, c) in enumerate(zip(models, circs)):
-        by_key.setdefault(structure(m, c), []).append(v)
+        by_key.setdefault(structure(m, c, seen), []).append(v)
     return [(vs, BatchCircuit([models[v] for v in vs], [circs[v] for v in vs]))
             for vs in by_key.values()]

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import copy
 from itertools import chain
-from operator import itemgetter
+from operator import is_, itemgetter
 
 import numpy as np
 
@@ -657,6 +657,11 @@ class Stack:
                 c.keep(b, Regime(c, b, (st, i)))
 
 
+def _same_objects(a, b) -> bool:
+    """The same objects in the same order."""
+    return len(a) == len(b) and all(map(is_, a, b))
+
+
 class _Walk:
     cols = None
 
@@ -677,13 +682,7 @@ class Circuit:
         self.n_int = len(self.int_sig)
         self.D = Rows(len(model.integrators), [(el.state, s, c) for el in model.integrators
                                                for s, c in el.d_row()])
-        ns = len(model.surfaces)
-        self.S = Rows(ns, [(i, j, c) for i, s in enumerate(model.surfaces) for j, c in s.row])
-        n_ext = 2 * n + self.n_int     # (the rows and sources of every regime's S_pair)
-        self.S_pair_at = (np.concatenate((self.S.row, self.S.row + ns)),
-                          np.concatenate((self.S.src, self.S.src + n_ext)))
-        self.off0 = np.array([s.off0 for s in model.surfaces], dtype=float)
-        self.off1 = np.array([s.off1 for s in model.surfaces], dtype=float)
+        self._surface_rows()
         machine = model.values.machine
         self.groups = []
         for lin, nl in model.levels:
@@ -692,6 +691,60 @@ class Circuit:
         self.all_groups = [g for _, _, gs in self.groups for g in gs]
         self.domain_groups = [g for g in self.all_groups if g.FAULT]
         self._unlatched()
+
+    @classmethod
+    def alike(cls, model, like):
+        """Circuit(model), reusing what ``like`` (a circuit of a model of the same
+        structure: a sweep's variant) made from the very element objects ``model`` holds
+        too (variants.py shares the elements no varied value reaches): its D rows when
+        every integrator is one of its own, its surface rows when every surface is, and
+        a shallow copy of each group of its own elements (as ``twin``: set_bits assigns a
+        group new arrays, never writes them); everything else made as Circuit(model)
+        makes it. The same arrays, bit for bit."""
+        m0 = like.m
+        if (model.n_sig != m0.n_sig or model.values.machine != m0.values.machine
+                or len(model.levels) != len(m0.levels)
+                or len(model.integrators) != len(m0.integrators)):
+            return cls(model)
+        c = cls.__new__(cls)
+        c.m, c.n_sig = model, model.n_sig
+        if _same_objects(model.integrators, m0.integrators):
+            c.int_sig, c.n_int, c.D = like.int_sig, like.n_int, like.D
+        else:
+            c.int_sig = np.array([el.sig for el in model.integrators], dtype=int)
+            c.n_int = len(c.int_sig)
+            c.D = Rows(len(model.integrators), [(el.state, s, k) for el in model.integrators
+                                                for s, k in el.d_row()])
+        if _same_objects(model.surfaces, m0.surfaces):
+            c.S, c.S_pair_at, c.off0, c.off1 = like.S, like.S_pair_at, like.off0, like.off1
+        else:
+            c._surface_rows()
+        machine, n = model.values.machine, c.n_sig
+        c.groups = []
+        for (lin, nl), (lin0, idx0, gs0) in zip(model.levels, like.groups):
+            if len(nl) != len(gs0):
+                return cls(model)
+            made = []
+            for (kind, els), g0 in zip(nl.items(), gs0):
+                same = type(g0) is kind and _same_objects(els, g0.els)
+                made.append(copy.copy(g0) if same else kind(els, n, machine))
+            lin_idx = idx0 if _same_objects(lin, lin0) else \
+                np.array([el.sig for el in lin], dtype=int)
+            c.groups.append((lin, lin_idx, made))
+        c.all_groups = [g for _, _, gs in c.groups for g in gs]
+        c.domain_groups = [g for g in c.all_groups if g.FAULT]
+        c._unlatched()
+        return c
+
+    def _surface_rows(self):
+        model, n = self.m, self.n_sig
+        ns = len(model.surfaces)
+        self.S = Rows(ns, [(i, j, c) for i, s in enumerate(model.surfaces) for j, c in s.row])
+        n_ext = 2 * n + self.n_int     # (the rows and sources of every regime's S_pair)
+        self.S_pair_at = (np.concatenate((self.S.row, self.S.row + ns)),
+                          np.concatenate((self.S.src, self.S.src + n_ext)))
+        self.off0 = np.array([s.off0 for s in model.surfaces], dtype=float)
+        self.off1 = np.array([s.off1 for s in model.surfaces], dtype=float)
 
     def _unlatched(self):
         """No regime latched yet (set_bits latches one), none condensed."""

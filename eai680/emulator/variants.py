@@ -170,12 +170,20 @@ class _Template:
                       final[eid] for eid in self.order}
         self.final = final
         self.fb_order = [eid for eid in self.order if eid in dirty or eid in self.fb_delta]
-        # a clean element untouched by its feedback is every variant's as the template
-        # has it: no variant asks it anything, and no stage after the compile writes to
-        # an element (a run's state lives in its circuit's groups, which copy what they
-        # read); so the template's own object serves every variant (the one exception:
-        # a logic input names a comparator, which must be the variant's own object)
-        shared = {eid for eid in self.order if eid not in dirty and eid not in self.fb_delta}
+        # a clean element ends every variant's compile as the template has it (one that
+        # feedback changes is given the template's feedback, below), and no stage after
+        # the compile writes to an element (a run's state lives in its circuit's groups,
+        # which copy what they read); so the template's own object serves every variant:
+        # a clean element untouched by feedback from the start, one that feedback changes
+        # once the feedback pass is over (a dirty element before it may read its state
+        # before feedback: a copy till then, which no element keeps a reference to when
+        # no compiled state holds an element). The one exception: a logic input names a
+        # comparator, which must be the variant's own object.
+        holds = any(isinstance(v, Element) or (isinstance(v, (list, tuple)) and any(
+            isinstance(x, Element) for x in v)) for el in els.values()
+            for v in vars(el).values())
+        shared = {eid for eid in self.order if eid not in dirty and not (
+            holds and eid in self.fb_delta)}
         cut = True
         while cut:
             cut = False
@@ -184,8 +192,10 @@ class _Template:
                 if eid in shared and lg is not None and lg.cmp.id not in shared:
                     shared.discard(eid)
                     cut = True
-        self.make = [(eid, els[eid] if eid in shared else None, self.start[eid])
-                     for eid in self.order]
+        self.make = [(eid, els[eid] if eid in shared and eid not in self.fb_delta else None,
+                      self.start[eid]) for eid in self.order]
+        self.fb_final = [(eid, els[eid] if eid in shared else None, final[eid])
+                         for eid in self.fb_delta]
         self.logic_own = [(eid, k) for eid, k in logic if eid not in shared]
         self.places = {eid: _place(els[eid]) for eid in self.dirty}
         self.surf_names = {eid: list(els[eid].surf) for eid in self.dirty}
@@ -252,8 +262,11 @@ class _Template:
                 self.fb_delta[eid].onto(els[eid])
             else:
                 ask("feedback", eid, lambda el: el.feedback(c))
-        for eid in self.fb_delta:
-            self.final[eid].onto(els[eid])
+        for eid, el, snap in self.fb_final:
+            if el is not None:
+                els[eid] = el
+            else:
+                snap.onto(els[eid])
         for eid in self.dirty:
             ask("label", eid, c._label)
             if _place(els[eid]) != self.places[eid]:
