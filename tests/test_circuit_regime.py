@@ -364,3 +364,65 @@ def test_a_regime_primed_for_many_circuits_is_each_ones_own():
                 X = m.x0 + rng.normal(size=(4, len(m.x0))) * 0.4
                 assert np.array_equal(c.dx(X), own.dx(X), equal_nan=True)
                 assert np.array_equal(c.signals(X)[0], own.signals(X)[0], equal_nan=True)
+
+
+def _shared_variants(rng):
+    """(first model, the others): variants as a sweep compiles them (variants.py: the
+    elements no varied value reaches are the first's very objects), of the test
+    circuit with a comparator level and a function generator's point moved, and of the copying
+    system's omega and G_a."""
+    from eai680.emulator import api
+    text = ("[parameters]\nk1 = 0.33\nq = 0.25\n" + ALL_KINDS.replace("k=0.33", "k=k1")
+            .replace("0.5:0.25", "0.5:q")).format(machine="")
+    p = eai680.emulator.patchfile.parse_text(text, "all.patch")
+    for patch, case, names, draw in (
+            (p, None, ("k1", "q"), lambda: (rng.uniform(0.1, 0.9), rng.uniform(0.1, 0.9))),
+            (eai680.load("patches/copying_system.patch"), "appendix-c", ("omega", "G_a"),
+             lambda: (rng.uniform(10, 300), rng.uniform(0.05, 0.2)))):
+        compile_one = api.variant_compiler(patch, case, None, None)
+        ms = [compile_one([(n, repr(v)) for n, v in zip(names, draw())]) for _ in range(4)]
+        yield ms[0], ms[1:]
+
+
+def test_a_circuit_alike_another_is_its_own_circuit():
+    """Circuit.alike(model, like) holds what Circuit(model) holds, bit for bit (the rows,
+    offsets, each group's arrays), evaluates as it does in every regime, and takes from
+    ``like`` only what is made of the very elements model shares with it: the function
+    generator whose point is varied is a group of its own, and the variant latches on
+    its own."""
+    rng = np.random.default_rng(23)
+    varied = 0
+    for first, others in _shared_variants(rng):
+        like = Circuit(first)
+        for m in others:
+            c, fresh = Circuit.alike(m, like), Circuit(m)
+            for name in ("int_sig", "off0", "off1"):
+                assert getattr(c, name).tobytes() == getattr(fresh, name).tobytes()
+            for a, b in ((c.D, fresh.D), (c.S, fresh.S)):
+                assert all(getattr(a, k).tobytes() == getattr(b, k).tobytes()
+                           for k in ("row", "src", "coef"))
+            assert [p.tobytes() for p in c.S_pair_at] == [p.tobytes() for p in fresh.S_pair_at]
+            shared = 0
+            for (lin, idx, gs), (lin2, idx2, gs2), (_, _, gs0) in zip(c.groups, fresh.groups,
+                                                                       like.groups):
+                assert lin == lin2 and idx.tobytes() == idx2.tobytes()
+                for g, g2, g0 in zip(gs, gs2, gs0):
+                    assert type(g) is type(g2) and g is not g0
+                    own = any(a is not b for a, b in zip(g.els, g0.els))
+                    if any(e.id == "F01" for e in g.els):
+                        assert own
+                        varied += 1
+                    shared += not own
+                    for k, v in vars(g2).items():
+                        if isinstance(v, np.ndarray):
+                            assert getattr(g, k).tobytes() == v.tobytes(), k
+            assert shared
+            for _ in range(4):
+                bits = rng.random(len(m.surfaces)) < 0.5
+                x = m.x0 + rng.normal(size=len(m.x0)) * 0.4
+                c.set_bits(bits)
+                fresh.set_bits(bits)
+                for a, b in zip(c.deriv(x), fresh.deriv(x)):
+                    assert np.array_equal(a, b, equal_nan=True)
+        assert like.bits is None      # (the variants latched on their own)
+    assert varied == 3                # (the generator's group, in each test-circuit variant)
