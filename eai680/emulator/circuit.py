@@ -589,6 +589,22 @@ class Stack:
         ints = [c.m.integrators for c in circs]
         self.m = _Model([_StackedElement(self.walk, [its[i] for its in ints])
                          for i in range(len(c0.m.integrators))])
+        # the integrators' modes under some bits, asked once for the circuits whose
+        # integrators are the first's very objects (a sweep's, where no varied value
+        # reaches them: an integrator's modes are its own and the bits')
+        self.first_ints = [_same_objects(its, ints[0]) for its in ints]
+        self._modes = {}
+
+    def modes(self, j, bits):
+        """circs[j].modes(bits), kept by bits for the circuits of the first's
+        integrators (``first_ints``)."""
+        if not self.first_ints[j]:
+            return self.circs[j].modes(bits)
+        key = bits.tobytes()
+        got = self._modes.get(key)
+        if got is None:
+            got = self._modes[key] = self.circs[j].modes(bits)
+        return got
 
     def latch(self, js, bits):
         """Latch bits[i] in circuit js[i] as ``Circuit.set_bits`` does (the groups' bits,
@@ -611,7 +627,8 @@ class Stack:
         by = {}
         for j, b in zip(js, bits):
             c = self.circs[j]
-            c.latch(b)
+            b = np.array(b, dtype=bool)
+            c.latch(b, self.modes(j, b))
             key = (c.bits.tobytes(), c.opmask.tobytes(), c.ic_active.tobytes())
             by.setdefault(key, []).append(j)
         for cols in by.values():
@@ -644,7 +661,7 @@ class Stack:
             c, b = self.circs[j], np.array(b, dtype=bool)
             if b.tobytes() in c._regimes:
                 continue
-            modes = c.modes(b)
+            modes = self.modes(j, b)
             key = (b.tobytes(), modes[0].tobytes(), modes[1].tobytes())
             by.setdefault(key, (b, modes, []))[2].append(j)
         for b, modes, cols in by.values():
@@ -796,13 +813,14 @@ class Circuit:
         """The bits consistent_bits starts from unless told: every surface clear."""
         return np.zeros(len(self.off0), dtype=bool)
 
-    def latch(self, bits):
+    def latch(self, bits, modes=None):
         """Latch regime bits without condensing them (Stack.latch condenses for several
-        circuits at once): the groups' bits, opmask and ic_active; no regime (``reg``)."""
+        circuits at once): the groups' bits, opmask and ic_active (``modes``, if given:
+        what ``modes(bits)`` gives); no regime (``reg``)."""
         self.bits = np.array(bits, dtype=bool)
         for g in self.all_groups:
             g.set_bits(self.bits)
-        self.opmask, self.ic_active = self.modes(self.bits)
+        self.opmask, self.ic_active = self.modes(self.bits) if modes is None else modes
         self.reg = None
 
     def modes(self, bits):
