@@ -217,7 +217,8 @@ def test_a_twin_evaluates_as_a_new_circuit_and_latches_on_its_own():
 
 def _variants(n, rng):
     """n models of one structure with other numbers: the test circuit's pot settings,
-    gains and limiter levels moved, or the copying system's omega and G_a."""
+    gains and limiter levels moved, or the copying system's omega and G_a; and those
+    of _shared_variants (sharing their clean elements)."""
     text = (ALL_KINDS.replace("k=0.33", "k={k1}").replace("k=0.25", "k={k2}")
             .replace("max=0.5 min=-0.5", "max={hi} min=-{lo}"))
     for machine in ("", "clip = 1.1"):
@@ -230,6 +231,8 @@ def _variants(n, rng):
         yield [eai680.compile_patch(p, case=case, set={"omega": rng.uniform(10, 300),
                                                         "G_a": rng.uniform(0.05, 0.2)})
                for _ in range(n)]
+    for first, others in _shared_variants(rng, n):    # (as a sweep compiles them)
+        yield [first] + others
 
 
 def test_a_regime_condensed_for_many_circuits_is_each_ones_own():
@@ -366,7 +369,7 @@ def test_a_regime_primed_for_many_circuits_is_each_ones_own():
                 assert np.array_equal(c.signals(X)[0], own.signals(X)[0], equal_nan=True)
 
 
-def _shared_variants(rng):
+def _shared_variants(rng, n=4):
     """(first model, the others): variants as a sweep compiles them (variants.py: the
     elements no varied value reaches are the first's very objects), of the test
     circuit with a comparator level and a function generator's point moved, and of the copying
@@ -380,7 +383,7 @@ def _shared_variants(rng):
             (eai680.load("patches/copying_system.patch"), "appendix-c", ("omega", "G_a"),
              lambda: (rng.uniform(10, 300), rng.uniform(0.05, 0.2)))):
         compile_one = api.variant_compiler(patch, case, None, None)
-        ms = [compile_one([(n, repr(v)) for n, v in zip(names, draw())]) for _ in range(4)]
+        ms = [compile_one([(k, repr(v)) for k, v in zip(names, draw())]) for _ in range(n)]
         yield ms[0], ms[1:]
 
 
