@@ -7,10 +7,13 @@ messages each phase gave (the template, ``_Template``). Every other variant then
 
 1. takes its values from the template's (resolve.Revalue: only the parameters that read
    a varied name are evaluated again);
-2. copies the elements and asks the *dirty* ones again for their numbers, feedback,
-   label and surfaces: those whose fields read a changed parameter or whose setting is
-   varied, and those whose feedback path names a dirty one (kind.py says what each step
-   reads);
+2. asks the *dirty* elements again for their numbers, feedback, label and surfaces,
+   each in a copy of its own: those whose fields read a changed parameter or whose
+   setting is varied, and those whose feedback path names a dirty one (kind.py says
+   what each step reads); every other element is the template's own object (nothing
+   writes to an element once compiled: ``_Template.__init__`` says why that is safe),
+   which lets a batch take each row and group made of it once (circuit.Stack,
+   Circuit.alike);
 3. keeps the template's evaluation order and surfaces when every dirty element holds
    the template's place in them (``_place``: its signal, order, group, dependencies and
    surface names), and is compiled in full otherwise (a feedback pot set to 0, say);
