@@ -62,11 +62,12 @@ _loaded = False
 # its last sample row), the gathered numbers (coefficients, TAPE parameters, domain rows
 # and forms, integrator modes), the gathered state (x, h, T, peaks, y at the last step,
 # open excursions' peaks) and settings (atol, rtol, overload, end, max_step, bits, the
-# surfaces' offsets off and on, overloaded, counting threshold), dense weights, halt
+# surfaces' offsets off and on, overloaded, counting threshold), dense weights, halt; the
+# samples' columns gathered (which work column, coefficients, TAPE parameters)
 WORK = ("K", "XI", "X1", "XM", "Bv", "U", "R", "E1", "EM", "f1", "fm", "SV1", "SVm", "MV1",
         "MVm", "ACC", "SS", "ht", "err", "bad", "wv", "alive", "take", "rowk", "Cw", "PARw",
         "MCw", "domw", "opw", "Xw", "Hw", "Tw", "Pw", "Yp", "LPw", "atw", "rtw", "thw", "Tew",
-        "msw", "bitw", "o0w", "o1w", "ovw", "tcw", "wq", "hw")
+        "msw", "bitw", "o0w", "o1w", "ovw", "tcw", "wq", "hw", "sj", "Cs", "PARs")
 _MUL, _ADD, _SUB, _DIV, _MAX, _NEG = (OPS[k] for k in ("mul", "add", "sub", "div", "max",
                                                        "neg"))
 
@@ -80,6 +81,14 @@ _MUL, _ADD, _SUB, _DIV, _MAX, _NEG = (OPS[k] for k in ("mul", "add", "sub", "div
 # 0.9: 490-550, 0.95: 520-550 (the gathers cost little: 128 coefficients a variant);
 # read in place (no gather) about 1600, with only the coefficients gathered 1000.
 WORK_FILL = 0.8
+# The samples inside the steps taken are evaluated rank by rank (a step's first sample,
+# its second, ...): in place over every work column, or, when fewer than SAMPLE_FILL of
+# them have a sample at the rank, over those columns only, gathered (their coefficients
+# and TAPE parameters). Measured on the copying system's 1000 variants: in place, 3.2
+# column evaluations per sample (a step of one variant holds several samples while most
+# hold none or one), 0.27 s of the sweep's 0.8 s in the kernel; gathered, SAMPLE_FILL
+# 0.5 ...
+SAMPLE_FILL = 0.5
 
 
 def _apply(G, m, C, nw, vals, out, at):
@@ -213,7 +222,7 @@ def _steps(act, it_max, G, C, MC, PAR, dom, flt, flags, W, tabs, st, ist, why):
      ACC, SS, ht, err, bad, wv, alive, take, rowk,
      Cw, PARw, MCw, domw, opw,
      Xw, Hw, Tw, Pw, Yp, LPw,
-     atw, rtw, thw, Tew, msw, bitw, o0w, o1w, ovw, tcw, wq, hw) = W
+     atw, rtw, thw, Tew, msw, bitw, o0w, o1w, ovw, tcw, wq, hw, sj, Cs, PARs) = W
     runaway, end_rtol, sample_rtol, keep = scal[0], scal[1], scal[2], scal[3] != 0.0
     sizes = G[-1]
     n_sig, n_int, ns, m_Dop, amps = sizes[0], sizes[2], sizes[8], sizes[6], G[8]
@@ -403,6 +412,36 @@ def _steps(act, it_max, G, C, MC, PAR, dom, flt, flags, W, tabs, st, ist, why):
                 n_s += 1
             if not n_s:
                 continue
+            if n_s < SAMPLE_FILL * nw:
+                # (the columns with a sample gathered, the states into XI, y into EM)
+                q = 0
+                for j in range(nw):
+                    if bad[j]:
+                        sj[q] = j
+                        q += 1
+                for e in range(Cw.shape[0]):
+                    cs, cw = Cs[e], Cw[e]
+                    for q in range(n_s):
+                        cs[q] = cw[sj[q]]
+                for e in range(PARw.shape[0]):
+                    ps, pw_ = PARs[e], PARw[e]
+                    for q in range(n_s):
+                        ps[q] = pw_[sj[q]]
+                for i in range(n_int):
+                    xi, xm = XI[i], XM[i]
+                    for q in range(n_s):
+                        xi[q] = xm[sj[q]]
+                _base(G, Cs, PARs, n_s, XI, Bv, U, R)
+                _apply(G, sizes[4], Cs, n_s, Bv, EM, 0)
+                for q in range(n_s):
+                    j = sj[q]
+                    for i in range(n_sig):
+                        Pw[i, j] = max(Pw[i, j], abs(EM[i, q]))
+                    if keep:
+                        v = wv[j]
+                        for i in range(n_sig):
+                            Ybuf[off[v] + k_next[v] + rank, i] = EM[i, q]
+                continue
             _base(G, Cw, PARw, nw, XM, Bv, U, R)
             _apply(G, sizes[4], Cw, nw, Bv, EM, 0)
             for i in range(n_sig):
@@ -576,8 +615,8 @@ class BatchFast:
             "LPw": ((n_amp, B), f), "atw": ((B,), f), "rtw": ((B,), f), "thw": ((B,), f),
             "Tew": ((B,), f), "msw": ((B,), f), "bitw": ((ns, B), b), "o0w": ((ns, B), f),
             "o1w": ((ns, B), f), "ovw": ((n_amp, B), b), "tcw": ((n_amp, B), f),
-            "wq": ((7,), f), "hw": ((B,), b)}
-        self.W = [None if k == "Cw" else np.zeros(*shapes[k]) for k in WORK]
+            "wq": ((7,), f), "hw": ((B,), b), "sj": ((B,), i), "PARs": (self.PAR.shape, f)}
+        self.W = [None if k in ("Cw", "Cs") else np.zeros(*shapes[k]) for k in WORK]
         self.why = np.zeros(B, dtype=np.int64)
         self.thr_c = np.ascontiguousarray(sp.lamps.thr_c, dtype=float)
         self.amps = np.ascontiguousarray(sp.amps, dtype=np.int64)
@@ -684,6 +723,7 @@ class BatchFast:
                   self.parts, self.tape, self.amps, sizes)
         self.C = bc.coef_block
         self.W[WORK.index("Cw")] = np.zeros_like(self.C)      # (its work columns)
+        self.W[WORK.index("Cs")] = np.zeros_like(self.C)      # (its samples' columns)
 
     def _sync(self):
         """The numbers the kernel reads brought up to the batch's (after its bits changed)."""
