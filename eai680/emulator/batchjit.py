@@ -86,8 +86,9 @@ WORK_FILL = 0.8
 # them have a sample at the rank, over those columns only, gathered (their coefficients
 # and TAPE parameters). Measured on the copying system's 1000 variants: in place, 3.2
 # column evaluations per sample (a step of one variant holds several samples while most
-# hold none or one), 0.27 s of the sweep's 0.8 s in the kernel; gathered, SAMPLE_FILL
-# 0.5 ...
+# hold none or one): 0.27 s of the kernel's 0.8 s; gathered below SAMPLE_FILL 0.5, the
+# kernel 0.95 -> 0.84 s (medians of 4 rounds in turns, the machine loaded; 0.3 and 0.7
+# within that noise of 0.5), every result bit for bit the same (one column's arithmetic)
 SAMPLE_FILL = 0.5
 
 
