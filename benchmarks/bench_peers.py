@@ -244,11 +244,13 @@ def bench_writer(table, repeat, quick):
 def bench_sweep(table, repeat, quick, single):
     """The 1000-variant sweep (omega 10..300 rad/s x G_a .05..0.2): eai680.sweep (one
     vectorised batch) against one single run and a loop of scipy LSODA runs on the
-    hand-written equations (benchmarks/bench_sweep.py measures; every 10th LSODA run is
-    timed and scaled, to keep the benchmark short)."""
+    hand-written equations (benchmarks/bench_sweep.py measures, the three in turns
+    ``repeat`` rounds, medians; every 10th LSODA run is timed and scaled, to keep the
+    benchmark short)."""
     import bench_sweep
     n_omega, n_ga, until = (2, 2, 0.05) if quick else (40, 25, None)
-    f = bench_sweep.measure(n_omega, n_ga, 1 if quick else 10, until=until, out=None)
+    f = bench_sweep.measure(n_omega, n_ga, 1 if quick else 10, until=until, out=None,
+                            rounds=repeat)
     n = f["variants"]
     table.add("sweep", "appendix-c single run (compile + run)", f["single"])
     table.add("sweep", f"eai680.sweep, {n} variants, one batch", f["sweep"],

@@ -1,6 +1,6 @@
 """The 1000-variant sweep of ``appendix-c`` beside one single run and a loop of LSODA runs.
 
-    python benchmarks/bench_sweep.py [--omega 40] [--ga 25] [--lsoda-every 1]
+    python benchmarks/bench_sweep.py [--omega 40] [--ga 25] [--lsoda-every 1] [--rounds 1]
 
 In one process, so the ratios hold on a shared machine:
   1. one single run of case ``appendix-c`` (eai680.run: compile and run);
@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import statistics
 import sys
 import time
 
@@ -35,37 +36,44 @@ CASE = "appendix-c"
 LSODA_RTOL = 1e-8
 
 
-def measure(n_omega=40, n_ga=25, lsoda_every=1, until=None, out=sys.stdout):
+def measure(n_omega=40, n_ga=25, lsoda_every=1, until=None, out=sys.stdout, rounds=1):
     """Run the three (``until``: problem seconds, default the case's), print them to
-    ``out`` (None: not printed); returns the figures as a dict."""
+    ``out`` (None: not printed); returns the figures as a dict. With ``rounds`` > 1 the
+    three run in turns that many times and each figure is the median of its rounds (the
+    machine's speed swings from one minute to the next; each round falls on all three)."""
     from scipy.integrate import solve_ivp
     patch = eai680.load(PATCH)
-    t0 = time.perf_counter()
-    single = eai680.run(patch, case=CASE, until=until)
-    t_single = time.perf_counter() - t0
     vary = {"omega": f"10:300:{n_omega}", "G_a": f"0.05:0.2:{n_ga}"}
-    t0 = time.perf_counter()
-    sw = eai680.sweep(patch, case=CASE, vary=vary, until=until)
-    t_sweep = time.perf_counter() - t0
-    n = len(sw)
-    base = dict(single.model.values.params)
-    until = single.t[-1]
-    timed, diffs, t_lsoda = 0, [], 0.0
-    for v in range(0, n, lsoda_every):
-        p = dict(base, omega=sw.value("omega")[v], G_a=sw.value("G_a")[v])
+    t_singles, t_sweeps, t_loops = [], [], []
+    for _ in range(max(rounds, 1)):
+        single = sw = None     # (the last round's results go before the next is made)
         t0 = time.perf_counter()
-        sol = solve_ivp(copying_rhs(p), (0.0, until), [0.0, 0.0, 0.0, 0.0], method="LSODA",
-                        rtol=LSODA_RTOL, atol=SCIPY_ATOL)
-        t_lsoda += time.perf_counter() - t0
-        timed += 1
-        if sol.success and sw.status[v] in ("ok", "overload"):
-            diffs.append(abs(sol.y[0, -1] - sw.final("Y_c")[v]))
-    t_loop = t_lsoda * n / timed
+        single = eai680.run(patch, case=CASE, until=until)
+        t_singles.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        sw = eai680.sweep(patch, case=CASE, vary=vary, until=until)
+        t_sweeps.append(time.perf_counter() - t0)
+        n = len(sw)
+        base = dict(single.model.values.params)
+        t_end = single.t[-1]
+        timed, diffs, t_lsoda = 0, [], 0.0
+        for v in range(0, n, lsoda_every):
+            p = dict(base, omega=sw.value("omega")[v], G_a=sw.value("G_a")[v])
+            t0 = time.perf_counter()
+            sol = solve_ivp(copying_rhs(p), (0.0, t_end), [0.0, 0.0, 0.0, 0.0],
+                            method="LSODA", rtol=LSODA_RTOL, atol=SCIPY_ATOL)
+            t_lsoda += time.perf_counter() - t0
+            timed += 1
+            if sol.success and sw.status[v] in ("ok", "overload"):
+                diffs.append(abs(sol.y[0, -1] - sw.final("Y_c")[v]))
+        t_loops.append(t_lsoda * n / timed)
+    t_single, t_sweep, t_loop = (statistics.median(t) for t in (t_singles, t_sweeps, t_loops))
     status = dict(zip(*np.unique(sw.status, return_counts=True)))
     steps = [r.stats["steps"] for r in sw.runs if r is not None]
     rows = [
         ("single run appendix-c (compile + run)", f"{t_single:.3f} s",
-         f"{single.result.stats['steps']} steps"),
+         f"{single.result.stats['steps']} steps"
+         + (f"; medians of {len(t_sweeps)} rounds" if len(t_sweeps) > 1 else "")),
         (f"eai680.sweep, {n} variants (omega x G_a), one batch", f"{t_sweep:.3f} s",
          f"{t_sweep / t_single:.1f}x the single run; {1e3 * t_sweep / n:.1f} ms per variant; "
          f"steps per variant {min(steps)}..{max(steps)}; "
@@ -89,8 +97,10 @@ def main(argv=None):
     ap.add_argument("--ga", type=int, default=25, help="G_a values (default 25)")
     ap.add_argument("--lsoda-every", type=int, default=1,
                     help="time every k-th LSODA run and scale (default 1: all)")
+    ap.add_argument("--rounds", type=int, default=1,
+                    help="run the three in turns this many times, medians (default 1)")
     args = ap.parse_args(argv)
-    measure(args.omega, args.ga, max(args.lsoda_every, 1))
+    measure(args.omega, args.ga, max(args.lsoda_every, 1), rounds=args.rounds)
     return 0
 
 
