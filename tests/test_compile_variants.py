@@ -11,8 +11,6 @@ gives its state back) is held to every pass run in full.
 """
 from __future__ import annotations
 
-import ast
-import dataclasses
 import glob
 import os
 import random
@@ -21,12 +19,13 @@ import numpy as np
 import pytest
 
 import eai680
-from eai680.blocks.kind import Element, LogicIn
+from eai680.blocks.kind import LogicIn
 from eai680.emulator import api, compile as compile_mod, patchfile
+from eai680.emulator.compile import model_text
 from eai680.emulator import sweep as sweep_mod
 from eai680.emulator.circuit import Circuit
 from eai680.emulator.variants import Variants
-from eai680.errors import PatchErrors, UsageError
+from eai680.errors import Diagnostic, PatchErrors, UsageError
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PATCHES = sorted(glob.glob(os.path.join(ROOT, "patches", "*.patch")))
@@ -34,60 +33,6 @@ N_VARIANTS = 12
 SEED = 680
 MACHINE = ("clip", "hysteresis", "pot_resolution", "until", "sample", "sqrt_negative",
            "time_scale", "overload")
-
-
-def canon(v):
-    """A value as text that two equal compiled models share and nothing else does:
-    floats by their bits, arrays by dtype, shape and bytes, elements by id."""
-    if isinstance(v, float):
-        return "f" + v.hex()
-    if isinstance(v, (bool, int, str, type(None))):
-        return repr(v)
-    if isinstance(v, np.ndarray):
-        return f"a{v.dtype}{v.shape}" + v.tobytes().hex()
-    if isinstance(v, np.generic):
-        return f"g{v.item()!r}{v.dtype}"
-    if isinstance(v, LogicIn):
-        return f"L({v.cmp.id},{v.negate})"
-    if isinstance(v, Element):
-        return f"E({v.id})"
-    if isinstance(v, type):
-        return f"T({v.__name__})"
-    if isinstance(v, ast.AST):
-        return ast.dump(v)
-    if isinstance(v, (list, tuple)):
-        return type(v).__name__ + "[" + ",".join(canon(x) for x in v) + "]"
-    if isinstance(v, (set, frozenset)):
-        return "{" + ",".join(sorted(canon(x) for x in v)) + "}"
-    if isinstance(v, dict):
-        return "{" + ",".join(canon(k) + ":" + canon(x) for k, x in v.items()) + "}"
-    if isinstance(v, patchfile.ElementDecl):
-        return f"decl({v.id})"
-    if dataclasses.is_dataclass(v):
-        return type(v).__name__ + "(" + ",".join(
-            f.name + "=" + canon(getattr(v, f.name)) for f in dataclasses.fields(v)) + ")"
-    raise TypeError(f"no canonical form for {type(v).__name__}")
-
-
-def model_text(m) -> str:
-    out = []
-    for f in dataclasses.fields(m):
-        v = getattr(m, f.name)
-        if f.name == "patch":
-            continue
-        if f.name == "elements":
-            v = {k: (type(e).__name__, {g.name: getattr(e, g.name)
-                                        for g in dataclasses.fields(e) if g.name != "decl"})
-                 for k, e in v.items()}
-        elif f.name == "diagnostics":
-            v = [(str(d), d.severity) for d in v]
-        elif f.name == "levels":
-            v = [([e.id for e in lin], {g.__name__: [e.id for e in els]
-                                        for g, els in groups.items()}) for lin, groups in v]
-        elif f.name == "integrators":
-            v = [e.id for e in v]
-        out.append(f"{f.name}={canon(v)}")
-    return "\n".join(out)
 
 
 def variants(patch, rng):
@@ -223,8 +168,9 @@ COPYING = os.path.join(ROOT, "patches", "copying_system.patch")
 
 
 def test_the_benchmark_sweep_compiles_once_in_full():
-    """omega x G_a of appendix-c: one full compile, the rest from the template, its IC
-    kept (no varied number reaches what the IC settle reads)."""
+    """omega x G_a of appendix-c: one full compile, the rest from the template (the first
+    of them also compiled in full, the check), its IC kept (no varied number reaches what
+    the IC settle reads)."""
     patch = eai680.load(COPYING)
     compile_one = api.variant_compiler(patch, "appendix-c", None, None)
     for omega in (10.0, 110.0, 300.0):
@@ -232,8 +178,74 @@ def test_the_benchmark_sweep_compiles_once_in_full():
             items = [("omega", repr(omega)), ("G_a", repr(ga))]
             assert model_text(compile_one(items)) == single(patch, "appendix-c", items)[3:]
     v = _template(compile_one)
-    assert v.full == 1 and v.template.ic_kept
+    assert v.full == 1 and v.made == 8 and v.checked == 1 and v.template.ic_kept
+    assert v.disagreed is None
     assert v.template.dirty == ["P045", "P015", "P041"]
+
+
+def _spoiled(monkeypatch, spoil):
+    """The template's compile made wrong by ``spoil(model)`` (a model or a raise)."""
+    from eai680.emulator import variants as variants_mod
+    real = variants_mod._Template.compile
+
+    def wrong(self, overrides):
+        model = real(self, overrides)
+        return model if model is None else spoil(model)
+    monkeypatch.setattr(variants_mod._Template, "compile", wrong)
+
+
+@pytest.mark.parametrize("how", ["number", "refusal"])
+def test_a_template_that_gets_a_variant_wrong_is_caught_and_dropped(monkeypatch, how):
+    """A checked variant that the template gets wrong (a number of a model, or a refusal
+    of a model that compiles): the variant and every later one is the full compile's, the
+    template is dropped, a RuntimeWarning says so. The check is every CHECK_EVERY-th
+    variant from the template, the first of them first."""
+    from eai680.emulator import variants as variants_mod
+
+    def spoil(model):
+        if how == "refusal":
+            raise PatchErrors([Diagnostic(model.patch.path, 1, 1, "a wrong refusal")])
+        model.D = model.D.copy()
+        model.D.flat[0] += 1.0
+        return model
+    _spoiled(monkeypatch, spoil)
+    patch = eai680.load(COPYING)
+    compile_one = api.variant_compiler(patch, "appendix-c", None, None)
+    items = [[("omega", repr(w))] for w in (10.0, 20.0, 30.0, 40.0)]
+    assert _through(compile_one, items[0]) == single(patch, "appendix-c", items[0])
+    with pytest.warns(RuntimeWarning, match="differs from its full compile"):
+        assert _through(compile_one, items[1]) == single(patch, "appendix-c", items[1])
+    for it in items[2:]:
+        assert _through(compile_one, it) == single(patch, "appendix-c", it)
+    v = _template(compile_one)
+    assert v.template is None and v.disagreed is not None and v.full == 3 and v.checked == 1
+    assert variants_mod.CHECK_EVERY > 1
+
+
+def test_the_check_recurs_every_check_every_variants(monkeypatch):
+    """A template that goes wrong only after its first check is caught at the next."""
+    from eai680.emulator import variants as variants_mod
+    monkeypatch.setattr(variants_mod, "CHECK_EVERY", 3)
+    made = []
+
+    def spoil(model):
+        made.append(1)
+        if len(made) > 3:
+            model.x0 = model.x0 + 1.0
+        return model
+    _spoiled(monkeypatch, spoil)
+    patch = eai680.load(COPYING)
+    compile_one = api.variant_compiler(patch, "appendix-c", None, None)
+    got = []
+    with pytest.warns(RuntimeWarning, match="differs from its full compile"):
+        for w in (10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0):
+            got.append(compile_one([("omega", repr(w))]))
+    v = _template(compile_one)
+    assert v.template is None and v.disagreed is not None
+    # variants 2..4 from the template (2 checked), 5 checked: caught there; 6.. in full
+    assert v.made == 4 and v.checked == 2 and v.full == 4
+    for w, m in zip((10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0), got):
+        assert model_text(m) == single(patch, "appendix-c", [("omega", repr(w))])[3:]
 
 
 FEEDBACK = """\
@@ -321,10 +333,10 @@ def _logic_of(model):
 @pytest.mark.parametrize("name, values, shared, own", [
     # c reaches P001 (and so the IC, settled again: A001 only reads it, x0 is the
     # model's): C01 and S01 are clean, shared by every variant
-    ("c", [0.5, 0.1, 0.25], {"A001", "P002", "C01", "S01", "A002", "A003"}, {"P001"}),
+    ("c", [0.5, 0.1, 0.25, 0.4], {"A001", "P002", "C01", "S01", "A002", "A003"}, {"P001"}),
     # h reaches C01 (its surface's offsets): S01 is clean, but its ctl names C01, which
     # is each variant's own, so S01 must be each variant's own too
-    ("h", [0.1, 0.3, 0.0], {"P001", "P002", "A001", "A002", "A003"}, {"C01", "S01"}),
+    ("h", [0.1, 0.3, 0.0, 0.2], {"P001", "P002", "A001", "A002", "A003"}, {"C01", "S01"}),
 ])
 def test_clean_elements_are_shared_and_left_as_they_were(write_patch, name, values, shared,
                                                          own):
@@ -337,7 +349,7 @@ def test_clean_elements_are_shared_and_left_as_they_were(write_patch, name, valu
     compile_one = api.variant_compiler(patch, None, None, None)
     models = [compile_one([(name, repr(v))]) for v in values]
     first = models[0].elements
-    for m in models[1:]:
+    for m in models[1:]:     # (models[1], the first from the template, checked, too)
         assert {e for e in m.elements if m.elements[e] is first[e]} == shared
         assert not any(m.elements[e] is first[e] for e in own)
     for m in models:

@@ -13,17 +13,19 @@ lives in circuit.py.
 """
 from __future__ import annotations
 
+import ast
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..blocks import KINDS
 from ..blocks.base import REFERENCES, Conn
-from ..blocks.kind import ONE, LogicIn
+from ..blocks.kind import ONE, Element, LogicIn
 from ..errors import Diagnostic, PatchErrors
 from ..expr import ExprError
 from .circuit import Circuit
-from .patchfile import Patch
+from .patchfile import ElementDecl, Patch
 from .resolve import Values, resolve
 
 #: How many times the IC is settled and read back (an IC input fed through other
@@ -98,6 +100,62 @@ class CompiledModel:
                 seen.add(el.label.name)
                 out.append((el.label.name, el.sig, el.label.sign * el.label_scale))
         return out
+
+
+def model_text(model) -> str:
+    """A compiled model as text that two equal models share and no other does: every
+    field but the patch, every element's compiled fields, floats by their bits, arrays by
+    dtype, shape and bytes, elements by id, diagnostics word for word (what a sweep's
+    variants are held to: variants.py, tests/test_compile_variants.py)."""
+    out = []
+    for f in dataclasses.fields(model):
+        v = getattr(model, f.name)
+        if f.name == "patch":
+            continue
+        if f.name == "elements":
+            v = {k: (type(e).__name__, {g.name: getattr(e, g.name)
+                                        for g in dataclasses.fields(e) if g.name != "decl"})
+                 for k, e in v.items()}
+        elif f.name == "diagnostics":
+            v = [(str(d), d.severity) for d in v]
+        elif f.name == "levels":
+            v = [([e.id for e in lin], {g.__name__: [e.id for e in els]
+                                        for g, els in groups.items()}) for lin, groups in v]
+        elif f.name == "integrators":
+            v = [e.id for e in v]
+        out.append(f"{f.name}={_canon(v)}")
+    return "\n".join(out)
+
+
+def _canon(v):
+    if isinstance(v, float):
+        return "f" + v.hex()
+    if isinstance(v, (bool, int, str, type(None))):
+        return repr(v)
+    if isinstance(v, np.ndarray):
+        return f"a{v.dtype}{v.shape}" + v.tobytes().hex()
+    if isinstance(v, np.generic):
+        return f"g{v.item()!r}{v.dtype}"
+    if isinstance(v, LogicIn):
+        return f"L({v.cmp.id},{v.negate})"
+    if isinstance(v, Element):
+        return f"E({v.id})"
+    if isinstance(v, type):
+        return f"T({v.__name__})"
+    if isinstance(v, ast.AST):
+        return ast.dump(v)
+    if isinstance(v, (list, tuple)):
+        return type(v).__name__ + "[" + ",".join(_canon(x) for x in v) + "]"
+    if isinstance(v, (set, frozenset)):
+        return "{" + ",".join(sorted(_canon(x) for x in v)) + "}"
+    if isinstance(v, dict):
+        return "{" + ",".join(_canon(k) + ":" + _canon(x) for k, x in v.items()) + "}"
+    if isinstance(v, ElementDecl):
+        return f"decl({v.id})"
+    if dataclasses.is_dataclass(v):
+        return type(v).__name__ + "(" + ",".join(
+            f.name + "=" + _canon(getattr(v, f.name)) for f in dataclasses.fields(v)) + ")"
+    raise TypeError(f"no canonical form for {type(v).__name__}")
 
 
 def state_of(el) -> dict:

@@ -22,23 +22,37 @@ messages each phase gave (the template, ``_Template``). Every other variant then
 5. has the full compile's messages in its order: the template's, element by element
    and phase by phase, with the dirty elements' own in their places.
 
+Every CHECK_EVERY-th variant made so (the first of them first) is also compiled in full
+and held to it (``model_text``); where they differ, a RuntimeWarning says so and every
+later variant is compiled in full: a check that a kind keeps kind.py's contract of what
+each step reads, which this module relies on.
+
 A variant whose values do not evaluate, or a sweep that varies a machine setting, is
 compiled in full. Every model is the full compile's, field for field and bit for bit
 (tests/test_compile_variants.py).
 """
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 from ..blocks.base import field_names
 from ..blocks.kind import Element, LogicIn
 from ..errors import PatchErrors
-from .compile import CompiledModel, Surface, _Compiler, build_model, compiled, state_of
+from .compile import (CompiledModel, Surface, _Compiler, build_model, compiled, model_text,
+                      state_of)
 from .resolve import Revalue
 
 #: The phases a dirty element is asked again, in the compiler's order (connect is
 #: never: its wires and the machine's gains are every variant's).
 PHASES = ("numbers", "feedback", "label", "surfaces")
+CHECK_EVERY = 500   # the 1st, 501st, ... variant made from the template is also compiled in
+                    # full and the two compared (model_text): a kind that reads more than
+                    # kind.py says would otherwise give wrong variants silently. A check
+                    # costs a full compile and two texts, about 4 ms on the copying patch
+                    # (measured: 10 checks over the benchmark's 1000 variants 41 ms): 2
+                    # checks there, under 1 % of that sweep
 
 
 class Variants:
@@ -51,17 +65,60 @@ class Variants:
         self.template = None
         self.searching = True     # no template yet, and one may still be found
         self.full = 0
+        self.made = 0             # variants made from the template (checked ones too)
+        self.checked = 0          # of them, also compiled in full and compared (CHECK_EVERY)
+        self.disagreed = None     # the overrides of a checked variant the template got wrong
 
     def compile(self, overrides) -> CompiledModel:
         """The model build_model(patch, case, overrides) gives; raises as it does."""
         if self.template is not None:
+            if self.made % CHECK_EVERY == 0:
+                return self._checked(overrides)
             model = self.template.compile(overrides)
             if model is not None:
+                self.made += 1
                 return model
         elif self.searching:
             return self._first(overrides)
         self.full += 1
         return build_model(self.patch, self.case, overrides)
+
+    def _checked(self, overrides):
+        """The template's model held to the full compile's (or their errors): the same,
+        the template's is returned (its clean elements shared, as every other variant's);
+        where the two differ, the full compile's, the template is dropped (every later
+        variant compiled in full) and a RuntimeWarning says so: a defect of this module
+        or of a kind's contract."""
+        def outcome(make):
+            try:
+                model = make()
+            except PatchErrors as exc:
+                return None, exc
+            return model, None
+        mine, my_exc = outcome(lambda: self.template.compile(overrides))
+        model, exc = outcome(lambda: build_model(self.patch, self.case, overrides))
+        if mine is None and my_exc is None:      # the template declined: a full compile
+            self.full += 1
+        else:
+            self.made += 1
+            self.checked += 1
+            if mine is not None and model is not None:
+                same = model_text(mine) == model_text(model)
+            elif my_exc is not None and exc is not None:
+                same = [str(d) for d in my_exc.diagnostics] == [str(d) for d in exc.diagnostics]
+            else:
+                same = False
+            if not same:
+                self.template, self.disagreed = None, overrides
+                warnings.warn("sweep: a variant compiled from the first variant differs from "
+                              "its full compile; every later variant is compiled in full "
+                              "(a defect of the emulator: please report it with the patch "
+                              "and the --vary values)", RuntimeWarning, stacklevel=2)
+            elif mine is not None:
+                return mine     # (the same model, whose clean elements are the template's)
+        if exc is not None:
+            raise exc
+        return model
 
     def _first(self, overrides):
         """A full compile that keeps its record; the template when it reached its IC."""
