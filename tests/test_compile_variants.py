@@ -11,7 +11,9 @@ gives its state back) is held to every pass run in full.
 """
 from __future__ import annotations
 
+import csv
 import glob
+import io
 import os
 import random
 
@@ -220,6 +222,26 @@ def test_a_template_that_gets_a_variant_wrong_is_caught_and_dropped(monkeypatch,
     v = _template(compile_one)
     assert v.template is None and v.disagreed is not None and v.full == 3 and v.checked == 1
     assert variants_mod.CHECK_EVERY > 1
+
+
+def test_the_sweep_command_says_the_check_failed_in_its_own_words(monkeypatch, cli, tmp_path):
+    """eai680 sweep prints the check's warning as one line of its own, once, and goes
+    on: every variant's row is the single run's."""
+    def spoil(model):
+        model.x0 = model.x0 + 0.5
+        return model
+    _spoiled(monkeypatch, spoil)
+    rc, out, err = cli("sweep", COPYING, "--case", "appendix-c", "--until", "0.02",
+                       "--vary", "omega=10,20,30", "--out", tmp_path / "sw")
+    assert rc == 0, err
+    lines = [ln for ln in err.splitlines() if "differs from its full compile" in ln]
+    assert len(lines) == 1 and lines[0].startswith("eai680 sweep: warning: sweep: ")
+    assert "RuntimeWarning" not in err and "3 ok" in out
+    rows = list(csv.DictReader(io.StringIO((tmp_path / "sw" / "sweep.csv").read_text())))
+    for row in rows:     # (the spoiled x0 would move P_L by 0.5 MU, some 1e3 psi)
+        single = eai680.run(COPYING, case="appendix-c", until=0.02,
+                            set={"omega": float(row["omega"])})
+        assert abs(float(row["P_L_final"]) - single.trace("P_L")[-1]) < 1e-6
 
 
 def test_the_check_recurs_every_check_every_variants(monkeypatch):

@@ -1,10 +1,10 @@
 """eai680 sweep: the cartesian product of --vary values, run as one batch."""
 from __future__ import annotations
 
+import os
 import sys
 import time
-
-import os
+import warnings
 
 from ..emulator import report
 from ..emulator.api import CLI_WORDS, Run, load, sweep
@@ -87,11 +87,15 @@ def cmd_sweep(args) -> int:
     patch = load(args.patch)
     bar = ProgressBar()
     t0 = time.monotonic()
-    try:
-        sw = sweep(patch, case=args.case, vary=args.vary, set=args.set, until=args.until,
-                   traces=args.traces, progress=bar, words=CLI_WORDS)
+    try:    # (a warning the sweep gives, e.g. variants.py's check, in the command's words)
+        with warnings.catch_warnings(record=True) as said:
+            warnings.simplefilter("always")
+            sw = sweep(patch, case=args.case, vary=args.vary, set=args.set, until=args.until,
+                       traces=args.traces, progress=bar, words=CLI_WORDS)
     finally:
         bar.close()
+    for text in dict.fromkeys(str(w.message) for w in said):
+        print(f"eai680 sweep: warning: {text}", file=sys.stderr)
     seconds = time.monotonic() - t0
     path = write_sweep(sw, args.out, args.traces)
     status = list(sw.status)
