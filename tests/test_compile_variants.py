@@ -235,7 +235,7 @@ def test_the_sweep_command_says_the_check_failed_in_its_own_words(monkeypatch, c
                        "--vary", "omega=10,20,30", "--out", tmp_path / "sw")
     assert rc == 0, err
     lines = [ln for ln in err.splitlines() if "differs from its full compile" in ln]
-    assert len(lines) == 1 and lines[0].startswith("eai680 sweep: warning: sweep: ")
+    assert len(lines) == 1 and lines[0].startswith("eai680 sweep: warning: a sweep's variant ")
     assert "RuntimeWarning" not in err and "3 ok" in out
     rows = list(csv.DictReader(io.StringIO((tmp_path / "sw" / "sweep.csv").read_text())))
     for row in rows:     # (the spoiled x0 would move P_L by 0.5 MU, some 1e3 psi)

@@ -110,7 +110,7 @@ class Variants:
                 same = False
             if not same:
                 self.template, self.disagreed = None, overrides
-                warnings.warn("sweep: a variant compiled from the first variant differs from "
+                warnings.warn("a sweep's variant compiled from its first variant differs from "
                               "its full compile; every later variant is compiled in full "
                               "(a defect of the emulator: please report it with the patch "
                               "and the --vary values)", RuntimeWarning, stacklevel=2)
