@@ -521,14 +521,9 @@ class _StackedGroup:
         return [self.all[i] for i in self.walk.cols]
 
     def latched_rows(self, regime):
-        fixed = [g.latched_rows(regime) for g in self._gs()]
-        if fixed[0] is None:
-            if any(f is not None for f in fixed):
-                raise Mismatch
-            return None
-        if any(list(f) != list(fixed[0]) for f in fixed):
-            raise Mismatch
-        return {s: _stack([f[s] for f in fixed]) for s in fixed[0]}
+        fixed = _agreed([g.latched_rows(regime) for g in self._gs()],
+                        lambda f, f0: list(f) == list(f0))
+        return None if fixed is None else {s: _stack([f[s] for f in fixed]) for s in fixed[0]}
 
     def ports(self):
         """The ports' rows stacked over every circuit once (``stacked_ports``), the walk's
@@ -557,14 +552,23 @@ class _StackedGroup:
         return self._ports or None
 
     def held(self, bits):
-        held = [g.held(bits) for g in self._gs()]
-        if held[0] is None:
-            if any(h is not None for h in held):
-                raise Mismatch
-            return None
-        if any(h is None or not np.array_equal(h[0], held[0][0]) for h in held):
+        held = _agreed([g.held(bits) for g in self._gs()],
+                       lambda h, h0: np.array_equal(h[0], h0[0]))
+        return None if held is None else (held[0][0],
+                                          np.array([h[1] for h in held], dtype=float).T)
+
+
+def _agreed(each, same):
+    """``each`` (one answer per circuit of a walk) when every answer agrees with the
+    first (``same(answer, first)``), None when every answer is None; else Mismatch (the
+    circuits are stacked apart)."""
+    if each[0] is None:
+        if any(a is not None for a in each):
             raise Mismatch
-        return held[0][0], np.array([h[1] for h in held], dtype=float).T
+        return None
+    if any(a is None or not same(a, each[0]) for a in each):
+        raise Mismatch
+    return each
 
 
 class Stack:

@@ -179,15 +179,17 @@ class Revalue:
                       overridden=dict(b.overridden))
 
 
+def _gain_exprs(text) -> list:
+    """The gains setting's comma-separated expressions, parsed (raises ExprError)."""
+    return [parse_expr(t) for t in text.split(",")]
+
+
 def _reads_changed(text, changed) -> bool:
-    """Whether the comma-separated expressions ``text`` (the gains) read a changed name."""
-    for t in text.split(","):
-        try:
-            if parse_expr(t).names & changed:
-                return True
-        except ExprError:
-            return True
-    return False
+    """Whether the gains ``text`` read a changed name (or do not parse: then say yes)."""
+    try:
+        return any(ex.names & changed for ex in _gain_exprs(text))
+    except ExprError:
+        return True
 
 
 class _Resolver:
@@ -311,7 +313,7 @@ class _Resolver:
             return settings.setting("gains").default
         spec = settings.setting("gains")
         try:
-            gains = tuple(float(parse_expr(t).evaluate(values)) for t in g.text.split(","))
+            gains = tuple(float(ex.evaluate(values)) for ex in _gain_exprs(g.text))
             bad = [x for x in gains if not x > 0 or spec.problem(x)]
             if bad:
                 raise ExprError(f"a gain must be {spec.range_text}, got {bad[0]:g}")
