@@ -162,7 +162,6 @@ class BatchStepper:
         self.amps = models[0].amplifiers
         self.names = models[0].signals
         self.order = evaluation_order(models[0])    # (the structure every variant shares)
-        n_amp = len(self.amps)
         # samples: k * sample_T for k < n_grid, then T_end when it is off the grid
         self.n_grid = np.floor(self.T_end / self.sT + 1e-9).astype(int) + 1
         last = (self.n_grid - 1) * self.sT
